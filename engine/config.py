@@ -1,0 +1,591 @@
+"""Model configuration: every parameter of SPEC 5 with the paper's defaults.
+
+The configuration is a plain nested ``dict`` validated against :data:`SCHEMA`,
+a table of every key with its type, default, allowed range, unit and a
+one-sentence help text. The GUI builds its parameter panel from the same
+table, so the CLI and the GUI give the same message for the same bad value.
+
+A :class:`Config` wraps the validated dict and gives attribute access to the
+five tables (``cfg.window``, ``cfg.fibers``, ``cfg.orientation``,
+``cfg.bending``, ``cfg.packing``) plus ``cfg.estimators`` and ``cfg.seed``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from engine.errors import ConfigError
+
+# --------------------------------------------------------------------------
+# schema
+
+DIST_PARAMS: dict[str, tuple[str, ...]] = {
+    "fixed": ("value",),
+    "normal": ("mean", "sd"),
+    "lognormal": ("mean", "sd"),
+    "gamma": ("mean", "sd"),
+    "uniform": ("low", "high"),
+    "weibull": ("shape", "scale"),
+}
+
+AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True)
+class Field:
+    """Metadata of one configuration key."""
+
+    key: str
+    kind: str  # float | int | str | vec3 | pair | dist | axis | seed | optfloat | optint
+    default: Any
+    help: str
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] = ()
+    shapes_fibers: bool = False  # changing it needs a new random walk
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def group(self) -> str:
+        return self.key.split(".")[0] if "." in self.key else "general"
+
+    @property
+    def name(self) -> str:
+        return self.key.split(".")[-1]
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "-inf" if self.lo is None else _fmt(self.lo)
+        hi = "inf" if self.hi is None else _fmt(self.hi)
+        left = "(" if (self.lo_open or self.lo is None) else "["
+        right = ")" if (self.hi_open or self.hi is None) else "]"
+        return f"{left}{lo}, {hi}{right}"
+
+
+def _fmt(v: float) -> str:
+    if float(v).is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return repr(float(v))
+
+
+SCHEMA: tuple[Field, ...] = (
+    Field("seed", "seed", 0, "Seed of the random generator; the same seed gives the same fibers and packing.",
+          lo=0, hi=2**63 - 1, shapes_fibers=True),
+    # window
+    Field("window.size", "vec3", [100.0, 100.0, 100.0],
+          "Side lengths of the periodic window [0,wx)x[0,wy)x[0,wz); a single number makes a cube.",
+          unit="length", lo=0.0, lo_open=True, hi=1e9, shapes_fibers=True),
+    # fibers
+    Field("fibers.count", "optint", 100,
+          "Number of fibers; give either this or fibers.volume_fraction.",
+          lo=0, hi=10_000_000, shapes_fibers=True),
+    Field("fibers.volume_fraction", "optfloat", None,
+          "Target analytic volume fraction: fibers are added until their summed spherocylinder volume reaches it.",
+          lo=0.0, hi=1.5, shapes_fibers=True),
+    Field("fibers.length", "dist", 50.0,
+          "Centre-line length of a fiber: a number, or a table {dist = ..., ...} of a distribution truncated to > 0.",
+          unit="length", lo=0.0, lo_open=True, hi=1e9, shapes_fibers=True),
+    Field("fibers.radius", "dist", 5.0,
+          "Ball radius: a number, or a table {dist = ..., ...} of a distribution truncated to > 0.",
+          unit="length", lo=0.0, lo_open=True, hi=1e9, shapes_fibers=True),
+    Field("fibers.radius_mode", "str", "fixed",
+          "How radii vary: one fixed value, one draw per fiber, or a smooth variation along each chain.",
+          choices=("fixed", "per_fiber", "per_point"), shapes_fibers=True),
+    Field("fibers.radius_correlation", "float", 10.0,
+          "Correlation length of the per_point radius variation, in units of the mean radius.",
+          unit="x mean radius", lo=0.0, lo_open=True, hi=1e6, shapes_fibers=True),
+    # orientation
+    Field("orientation.beta", "float", 1.0,
+          "Beta orientation parameter: 1 is isotropic, < 1 concentrates on the axis, > 1 on the plane normal to it.",
+          lo=0.0, lo_open=True, hi=1e6, shapes_fibers=True),
+    Field("orientation.axis", "axis", "z",
+          "Axis of the beta distribution: 'x', 'y', 'z' or a 3-vector.", shapes_fibers=True),
+    # bending
+    Field("bending.kappa1", "float", 10.0,
+          "vMF reliability to the main fiber orientation (global bending); 0 leaves the walk free.",
+          lo=0.0, hi=1e6, shapes_fibers=True),
+    Field("bending.kappa2", "float", 100.0,
+          "vMF reliability to the previous step (smoothness of the bending); 0 gives no memory.",
+          lo=0.0, hi=1e6, shapes_fibers=True),
+    # packing
+    Field("packing.rho", "float", 0.2,
+          "Weight of the recover forces against the repulsion in each step.", lo=0.0, hi=1.0),
+    Field("packing.spring_friction", "pair", [0.05, 0.10],
+          "Friction break points (ds, de) of the spring force, as relative length changes.",
+          lo=0.0, hi=10.0),
+    Field("packing.angle_friction_deg", "pair", [0.1, 0.2],
+          "Friction break points (as, ae) of the angle force, as angle changes in degrees.",
+          unit="deg", lo=0.0, hi=180.0),
+    Field("packing.related_path", "int", 5,
+          "Balls of one fiber at most this many steps apart along the chain never repel.",
+          lo=0, hi=1000),
+    Field("packing.max_step", "float", 0.1,
+          "Largest displacement of a ball in one step (F_max), as a fraction of the smallest radius.",
+          unit="x r_min", lo=0.0, lo_open=True, hi=100.0),
+    Field("packing.stop_factor", "float", 0.002,
+          "Converged when the summed force is below stop_factor x window side x fiber count.",
+          lo=0.0, lo_open=True, hi=1e3),
+    Field("packing.stop_on", "str", "net",
+          "Stop on the net displacement (paper) or on the sum of the repulsion and recover strengths (stricter).",
+          choices=("net", "strengths")),
+    Field("packing.max_steps", "int", 10000,
+          "Give up after this many steps (status not_converged); 0 means random walk only.",
+          lo=0, hi=100_000_000),
+    Field("packing.max_overlap", "float", 0.1,
+          "Accept only if the largest overlap is below this fraction of the smallest radius.",
+          unit="x r_min", lo=0.0, hi=10.0),
+    Field("packing.end_step", "str", "shrink",
+          "Final step: shrink radii by half the overlap (paper), repulsion-only rounds, or none.",
+          choices=("shrink", "repulsion", "none")),
+    Field("packing.softshell", "float", 1.0,
+          "Softshell ratio s: overlap is s(r_p + r_q) - d; s < 1 allows partial overlap, s > 1 keeps a gap.",
+          lo=0.0, lo_open=True, hi=10.0),
+    Field("packing.orientation_force", "float", 0.0,
+          "Beyond the paper: weight of a force on the fiber ends pulling the chord back toward its main orientation (0 = off).",
+          lo=0.0, hi=10.0),
+    Field("packing.orientation_friction_deg", "pair", [0.5, 2.0],
+          "Friction break points of the orientation force, as chord angle deviations in degrees.",
+          unit="deg", lo=0.0, hi=180.0),
+    # estimators
+    Field("estimators.every", "int", 10,
+          "Record the estimators every this many steps (force strengths are recorded every step); 0 = only at the start and end.",
+          lo=0, hi=100_000_000),
+    Field("estimators.voxel_size", "float", 0.0,
+          "Voxel side for the measured volume fraction; 0 picks the smallest radius / 5.",
+          unit="length", lo=0.0, hi=1e9),
+)
+
+FIELDS: dict[str, Field] = {f.key: f for f in SCHEMA}
+GROUPS: tuple[str, ...] = ("window", "fibers", "orientation", "bending", "packing", "estimators")
+
+
+def default_dict() -> dict:
+    """Return a fresh nested dict with every default value."""
+    out: dict = {}
+    for f in SCHEMA:
+        _set_dotted(out, f.key, copy.deepcopy(f.default))
+    return out
+
+
+def _set_dotted(d: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    for p in parts[:-1]:
+        d = d.setdefault(p, {})
+    d[parts[-1]] = value
+
+
+def _get_dotted(d: dict, key: str) -> Any:
+    for p in key.split("."):
+        d = d[p]
+    return d
+
+
+# --------------------------------------------------------------------------
+# value checking
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_range(f: Field, v: float, key: str | None = None) -> None:
+    key = key or f.key
+    if not math.isfinite(v):
+        raise ConfigError(key, v, f"must be a finite number in {f.range_text()}")
+    bad = False
+    if f.lo is not None and (v < f.lo or (f.lo_open and v == f.lo)):
+        bad = True
+    if f.hi is not None and (v > f.hi or (f.hi_open and v == f.hi)):
+        bad = True
+    if bad:
+        raise ConfigError(key, v, f"must be in {f.range_text()}")
+
+
+def _check_float(f: Field, v: Any, key: str | None = None) -> float:
+    key = key or f.key
+    if not _is_number(v):
+        raise ConfigError(key, v, f"must be a number in {f.range_text()}")
+    v = float(v)
+    _check_range(f, v, key)
+    return v
+
+
+def _check_int(f: Field, v: Any, key: str | None = None) -> int:
+    key = key or f.key
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise ConfigError(key, v, f"must be an integer in {f.range_text()}")
+    _check_range(f, v, key)
+    return int(v)
+
+
+def _check_dist(f: Field, v: Any) -> float | dict:
+    if _is_number(v):
+        return _check_float(f, v)
+    if not isinstance(v, dict):
+        raise ConfigError(f.key, v, "must be a positive number or a table {dist = ..., ...}")
+    if "dist" not in v:
+        raise ConfigError(f.key + ".dist", None, "is missing; one of " + ", ".join(DIST_PARAMS))
+    name = v["dist"]
+    if name not in DIST_PARAMS:
+        raise ConfigError(f.key + ".dist", name, "must be one of " + ", ".join(repr(d) for d in DIST_PARAMS))
+    want = DIST_PARAMS[name]
+    out: dict = {"dist": name}
+    for k in v:
+        if k != "dist" and k not in want:
+            raise ConfigError(f"{f.key}.{k}", v[k], f"unknown key for dist {name!r}; expected " + ", ".join(want))
+    for k in want:
+        if k not in v:
+            raise ConfigError(f"{f.key}.{k}", None, f"is required for dist {name!r}")
+        val = v[k]
+        sub = f"{f.key}.{k}"
+        if not _is_number(val) or not math.isfinite(float(val)):
+            raise ConfigError(sub, val, "must be a finite number")
+        val = float(val)
+        if k in ("mean", "value", "shape", "scale", "high") and val <= 0:
+            raise ConfigError(sub, val, "must be > 0")
+        if k in ("sd", "low") and val < 0:
+            raise ConfigError(sub, val, "must be >= 0")
+        if val > 1e9:
+            raise ConfigError(sub, val, "must be <= 1e9")
+        out[k] = val
+    if name == "uniform" and out["low"] >= out["high"]:
+        raise ConfigError(f"{f.key}.high", out["high"], f"must be greater than low ({out['low']})")
+    if name in ("lognormal", "gamma") and out["sd"] <= 0:
+        raise ConfigError(f"{f.key}.sd", out["sd"], f"must be > 0 for dist {name!r}")
+    return out
+
+
+def _check_value(f: Field, v: Any) -> Any:
+    k = f.kind
+    if k == "float":
+        return _check_float(f, v)
+    if k == "int":
+        return _check_int(f, v)
+    if k == "seed":
+        return _check_int(f, v)
+    if k == "optint":
+        return None if v is None else _check_int(f, v)
+    if k == "optfloat":
+        return None if v is None else _check_float(f, v)
+    if k == "str":
+        if not isinstance(v, str) or v not in f.choices:
+            raise ConfigError(f.key, v, f"must be {f.range_text()}")
+        return v
+    if k == "vec3":
+        if _is_number(v):
+            v = [v, v, v]
+        if not isinstance(v, (list, tuple)) or len(v) != 3:
+            raise ConfigError(f.key, v, "must be a number or a list of 3 numbers")
+        return [_check_float(f, c) for c in v]
+    if k == "pair":
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            raise ConfigError(f.key, v, "must be a list of 2 numbers [start, end]")
+        a, b = (_check_float(f, c) for c in v)
+        if not a < b:
+            raise ConfigError(f.key, list(v), "start must be smaller than end")
+        return [a, b]
+    if k == "dist":
+        return _check_dist(f, v)
+    if k == "axis":
+        if isinstance(v, str):
+            if v not in AXES:
+                raise ConfigError(f.key, v, "must be 'x', 'y', 'z' or a 3-vector")
+            return v
+        if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_is_number(c) for c in v):
+            raise ConfigError(f.key, v, "must be 'x', 'y', 'z' or a 3-vector")
+        vv = [float(c) for c in v]
+        n = math.sqrt(sum(c * c for c in vv))
+        if not math.isfinite(n) or n == 0:
+            raise ConfigError(f.key, v, "must be a non-zero finite 3-vector")
+        return vv
+    raise AssertionError(k)
+
+
+def validate(d: dict) -> dict:
+    """Validate a nested config dict and return a normalized copy.
+
+    Missing keys take their defaults; unknown keys and bad values raise
+    :class:`ConfigError` naming the dotted key, the value and the allowed range.
+    """
+    if not isinstance(d, dict):
+        raise ConfigError("config", d, "must be a table")
+    # unknown keys
+    for top, val in d.items():
+        if top == "seed":
+            continue
+        if top not in GROUPS:
+            raise ConfigError(str(top), val, "unknown key; expected seed or one of the tables " + ", ".join(GROUPS))
+        if not isinstance(val, dict):
+            raise ConfigError(str(top), val, "must be a table")
+        for sub in val:
+            key = f"{top}.{sub}"
+            if key not in FIELDS:
+                names = ", ".join(f.name for f in SCHEMA if f.group == top)
+                raise ConfigError(key, val[sub], f"unknown key; [{top}] takes {names}")
+    out = default_dict()
+    fib = d.get("fibers", {})
+    if "volume_fraction" in fib and "count" not in fib:
+        out["fibers"]["count"] = None
+    for f in SCHEMA:
+        try:
+            v = _get_dotted(d, f.key)
+        except KeyError:
+            v = _get_dotted(out, f.key)
+        _set_dotted(out, f.key, _check_value(f, v))
+    _cross_checks(out)
+    return out
+
+
+def _cross_checks(d: dict) -> None:
+    fib = d["fibers"]
+    if fib["count"] is None and fib["volume_fraction"] is None:
+        raise ConfigError("fibers.count", None, "give fibers.count or fibers.volume_fraction")
+    if fib["count"] is not None and fib["volume_fraction"] is not None:
+        raise ConfigError("fibers.volume_fraction", fib["volume_fraction"],
+                          "give either fibers.count or fibers.volume_fraction, not both")
+    if fib["radius_mode"] == "fixed" and isinstance(fib["radius"], dict) and fib["radius"]["dist"] != "fixed":
+        raise ConfigError("fibers.radius_mode", "fixed",
+                          "is 'fixed' but fibers.radius is a distribution; use 'per_fiber' or 'per_point'")
+    pk = d["packing"]
+    s = pk["softshell"]
+    rmax = max_radius_bound(fib["radius"])
+    reach = 2.0 * s * rmax
+    for i, ax in enumerate("xyz"):
+        w = d["window"]["size"][i]
+        if w < 2.0 * reach:
+            raise ConfigError(
+                "window.size", d["window"]["size"],
+                f"side {ax} = {_fmt(w)} is below twice the interaction distance 2 x softshell x 2 r_max = {_fmt(2*reach)}")
+
+
+def max_radius_bound(radius: float | dict) -> float:
+    """Largest radius a radius spec is expected to give (for the window check).
+
+    For unbounded distributions this is mean + 4 sd; the packer checks the
+    realized radii again after the random walk.
+    """
+    if not isinstance(radius, dict):
+        return float(radius)
+    d = radius["dist"]
+    if d == "fixed":
+        return radius["value"]
+    if d == "uniform":
+        return radius["high"]
+    if d == "weibull":
+        return radius["scale"] * 2.0
+    return radius["mean"] + 4.0 * radius["sd"]
+
+
+def mean_of(spec: float | dict) -> float:
+    """Mean of a length/radius spec (before truncation)."""
+    if not isinstance(spec, dict):
+        return float(spec)
+    d = spec["dist"]
+    if d == "fixed":
+        return spec["value"]
+    if d == "uniform":
+        return 0.5 * (spec["low"] + spec["high"])
+    if d == "weibull":
+        return spec["scale"] * math.gamma(1.0 + 1.0 / spec["shape"])
+    return spec["mean"]
+
+
+# --------------------------------------------------------------------------
+# Config object
+
+
+class _Table:
+    """Attribute view on one table of the config dict (read and write)."""
+
+    def __init__(self, data: dict, name: str) -> None:
+        object.__setattr__(self, "_data", data)
+        object.__setattr__(self, "_name", name)
+
+    def __getattr__(self, item: str) -> Any:
+        try:
+            return self._data[item]
+        except KeyError:
+            raise AttributeError(f"{self._name}.{item}") from None
+
+    def __setattr__(self, item: str, value: Any) -> None:
+        key = f"{self._name}.{item}"
+        if key not in FIELDS:
+            raise ConfigError(key, value, "unknown key")
+        self._data[item] = _check_value(FIELDS[key], value)
+
+    def as_dict(self) -> dict:
+        return copy.deepcopy(self._data)
+
+    def __repr__(self) -> str:
+        return f"<{self._name} {self._data}>"
+
+
+class Config:
+    """A validated configuration.
+
+    Parameters
+    ----------
+    data : dict, optional
+        Nested config dict (as in TOML); missing keys take their defaults.
+    """
+
+    def __init__(self, data: dict | None = None) -> None:
+        self._data = validate(data or {})
+
+    # tables
+    @property
+    def seed(self) -> int:
+        return self._data["seed"]
+
+    @seed.setter
+    def seed(self, v: int) -> None:
+        self._data["seed"] = _check_value(FIELDS["seed"], v)
+
+    def __getattr__(self, item: str) -> _Table:
+        if item in GROUPS:
+            return _Table(self._data[item], item)
+        raise AttributeError(item)
+
+    # conversion
+    def to_dict(self) -> dict:
+        """Return a deep copy of the normalized nested dict."""
+        return copy.deepcopy(self._data)
+
+    def copy(self) -> "Config":
+        return Config(self.to_dict())
+
+    def get(self, key: str) -> Any:
+        """Value of a dotted key (``"packing.rho"``)."""
+        if key not in FIELDS:
+            raise ConfigError(key, None, "unknown key")
+        return copy.deepcopy(_get_dotted(self._data, key))
+
+    def with_values(self, values: dict[str, Any]) -> "Config":
+        """Return a new config with dotted keys replaced (validated)."""
+        d = self.to_dict()
+        for k, v in values.items():
+            if k not in FIELDS and not _is_dist_subkey(k):
+                raise ConfigError(k, v, "unknown key")
+            if k == "fibers.volume_fraction" and v is not None:
+                d["fibers"]["count"] = None
+            if k == "fibers.count" and v is not None:
+                d["fibers"]["volume_fraction"] = None
+            _set_dotted(d, k, v)
+        return Config(_strip_none(d))
+
+    @property
+    def axis(self) -> tuple[float, float, float]:
+        """The orientation axis as a unit 3-vector."""
+        a = self._data["orientation"]["axis"]
+        v = AXES[a] if isinstance(a, str) else a
+        n = math.sqrt(sum(c * c for c in v))
+        return (v[0] / n, v[1] / n, v[2] / n)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Config) and self._data == other._data
+
+    def __repr__(self) -> str:
+        return f"Config({self._data!r})"
+
+
+def _is_dist_subkey(k: str) -> bool:
+    parts = k.split(".")
+    return len(parts) == 3 and ".".join(parts[:2]) in FIELDS and FIELDS[".".join(parts[:2])].kind == "dist"
+
+
+def _strip_none(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k in GROUPS:
+            out[k] = {kk: vv for kk, vv in v.items() if vv is not None}
+        elif v is not None:
+            out[k] = v
+    return out
+
+
+# --------------------------------------------------------------------------
+# TOML
+
+
+def load_toml(path: str | Path) -> Config:
+    """Read and validate a TOML config file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(p), None, "file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(str(p), None, f"cannot read file: {e}") from None
+    return loads_toml(text, name=str(p))
+
+
+def loads_toml(text: str, name: str = "config") -> Config:
+    """Parse and validate TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(name, None, f"invalid TOML: {e}") from None
+    return Config(data)
+
+
+def dumps_toml(cfg: Config) -> str:
+    """Serialize a config to TOML text (round-trips through :func:`loads_toml`)."""
+    import tomli_w  # small, pure-python writer; tomllib only reads
+
+    return tomli_w.dumps(_strip_none(cfg.to_dict()))
+
+
+def save_toml(cfg: Config, path: str | Path) -> None:
+    """Write a config as TOML (atomically)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(dumps_toml(cfg), encoding="utf-8")
+    tmp.replace(p)
+
+
+# --------------------------------------------------------------------------
+# overrides
+
+
+def parse_value(text: str) -> Any:
+    """Parse the right-hand side of ``--set key=value`` as a TOML value.
+
+    Bare words that are not valid TOML are taken as strings
+    (``packing.end_step=repulsion``).
+    """
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text.strip()
+
+
+def apply_overrides(cfg: Config, items: list[str]) -> Config:
+    """Apply ``key=value`` overrides with dotted keys and return a new config."""
+    values: dict[str, Any] = {}
+    for it in items:
+        if "=" not in it:
+            raise ConfigError(it, it, "override must look like key=value")
+        k, v = it.split("=", 1)
+        values[k.strip()] = parse_value(v)
+    return cfg.with_values(values)
+
+
+Validator = Callable[[Any], Any]
+
+
+def check_key(key: str, value: Any) -> Any:
+    """Validate a single dotted key's value (used by the GUI for inline checks)."""
+    if key not in FIELDS:
+        raise ConfigError(key, value, "unknown key")
+    return _check_value(FIELDS[key], value)

@@ -1,0 +1,406 @@
+"""Force kernels of the force-biased packing (SPEC 3).
+
+Every kernel is a *gather*: the iteration for ball ``p`` reads the current
+configuration and writes only the slots of ``p``. There are no atomics and no
+races, and each ball's sums run in a fixed order (cells in a fixed order,
+balls in a cell by index), so a step gives the same bits with any number of
+threads. Sums over all balls are done in fixed blocks, also thread-count
+independent.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from engine.cellgrid import min_image, neighbour_cells
+
+BLOCK = 4096
+
+
+@njit(nogil=True, cache=True)
+def friction(x: float, xs: float, xe: float) -> float:
+    """Friction factor f(x; xs, xe) of SPEC 3.2 (0 below xs, 1 above xe, cosine ramp between)."""
+    if x < xs:
+        return 0.0
+    if x > xe:
+        return 1.0
+    return 0.5 - 0.5 * math.cos(math.pi * (x - xs) / (xe - xs))
+
+
+@njit(nogil=True, cache=True)
+def angle_z0(h1: float, h2: float, alpha0: float) -> float:
+    """Height ``z0`` above the line x1 x2 at which the joint angle equals ``alpha0``.
+
+    Solves ``atan(h1/z0) + atan(h2/z0) = alpha0`` (SPEC 3.4), i.e.
+    ``z0^2 - c S z0 - P = 0`` with ``S = h1 + h2``, ``P = h1 h2``,
+    ``c = cot(alpha0)``, taking the positive root in its stable form.
+    """
+    if alpha0 >= math.pi:
+        return 0.0
+    S = h1 + h2
+    P = h1 * h2
+    c = math.cos(alpha0) / math.sin(alpha0)
+    disc = c * c * S * S + 4.0 * P
+    if disc < 0.0:
+        disc = 0.0
+    q = math.sqrt(disc)
+    if c <= 0.0:
+        den = q - c * S
+        if den <= 0.0:
+            return 0.0
+        return 2.0 * P / den
+    return 0.5 * (c * S + q)
+
+
+@njit(nogil=True, cache=True)
+def _hash_dir(i: int, j: int, seed: int) -> tuple:
+    """Deterministic pseudo-random unit vector for a pair with coincident centres."""
+    h = (i * 0x9E3779B97F4A7C15 + j * 0xBF58476D1CE4E5B9 + seed * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    vals = np.empty(3)
+    for k in range(3):
+        h ^= h >> 30
+        h = (h * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+        h ^= h >> 27
+        h = (h * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+        h ^= h >> 31
+        vals[k] = (h >> 11) * (1.0 / 9007199254740992.0) * 2.0 - 1.0
+    n = math.sqrt(vals[0] ** 2 + vals[1] ** 2 + vals[2] ** 2)
+    if n < 1e-12:
+        return 1.0, 0.0, 0.0
+    return vals[0] / n, vals[1] / n, vals[2] / n
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def sort_by_cell(xw: np.ndarray, r: np.ndarray, fiber_id: np.ndarray, order: np.ndarray,
+                 xs: np.ndarray, rs: np.ndarray, fs: np.ndarray) -> None:
+    """Gather wrapped centres, radii and fiber ids into cell order."""
+    for k in prange(order.shape[0]):
+        p = order[k]
+        xs[k, 0] = xw[p, 0]
+        xs[k, 1] = xw[p, 1]
+        xs[k, 2] = xw[p, 2]
+        rs[k] = r[p]
+        fs[k] = fiber_id[p]
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def repulsion(xs: np.ndarray, rs: np.ndarray, fs: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
+              dims: np.ndarray, box: np.ndarray, softshell: float, related_path: int, seed: int,
+              f_rp: np.ndarray, ov_max: np.ndarray, ov_cnt: np.ndarray) -> None:
+    """Repulsion force, largest overlap and overlap count per ball (SPEC 3.1).
+
+    Parameters
+    ----------
+    xs, rs, fs, order : sorted wrapped centres, radii, fiber ids, and ball index of each sorted slot.
+    cell_start, dims : the cell grid.
+    box : window sides.
+    softshell : s; overlap is ``max(0, s (r_p + r_q) - d)``.
+    related_path : balls of one fiber at most this many indices apart do not repel.
+    seed : seeds the direction used for coincident centres.
+    f_rp : (N, 3) out, repulsion on each ball (by ball index).
+    ov_max : (N,) out, largest overlap of each ball with a non-related ball.
+    ov_cnt : (N,) out, number of overlapping non-related partners with a larger index.
+    """
+    ncell = cell_start.shape[0] - 1
+    lx, ly, lz = box[0], box[1], box[2]
+    ix_, iy_, iz_ = 1.0 / lx, 1.0 / ly, 1.0 / lz
+    for c in prange(ncell):
+        nb = np.empty(27, dtype=np.int64)
+        m = neighbour_cells(c, dims, nb)
+        for k in range(cell_start[c], cell_start[c + 1]):
+            p = order[k]
+            px, py, pz = xs[k, 0], xs[k, 1], xs[k, 2]
+            rp = rs[k]
+            fp = fs[k]
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            omax = 0.0
+            cnt = 0
+            for t in range(m):
+                cc = nb[t]
+                for s in range(cell_start[cc], cell_start[cc + 1]):
+                    if s == k:
+                        continue
+                    q = order[s]
+                    if fs[s] == fp and abs(q - p) <= related_path:
+                        continue
+                    dx = min_image(px - xs[s, 0], lx, ix_)
+                    dy = min_image(py - xs[s, 1], ly, iy_)
+                    dz = min_image(pz - xs[s, 2], lz, iz_)
+                    d2 = dx * dx + dy * dy + dz * dz
+                    reach = softshell * (rp + rs[s])
+                    if d2 >= reach * reach:
+                        continue
+                    d = math.sqrt(d2)
+                    ov = reach - d
+                    if ov > omax:
+                        omax = ov
+                    if q > p:
+                        cnt += 1
+                    if d > 1e-12 * reach:
+                        w = 0.5 * ov / d
+                        fx += w * dx
+                        fy += w * dy
+                        fz += w * dz
+                    else:
+                        a = p if p < q else q
+                        b = q if p < q else p
+                        ux, uy, uz = _hash_dir(a, b, seed)
+                        sg = 0.5 * ov if p < q else -0.5 * ov
+                        fx += sg * ux
+                        fy += sg * uy
+                        fz += sg * uz
+            f_rp[p, 0] = fx
+            f_rp[p, 1] = fy
+            f_rp[p, 2] = fz
+            ov_max[p] = omax
+            ov_cnt[p] = cnt
+
+
+@njit(nogil=True, cache=True)
+def _recover_one(x: np.ndarray, p: int, a: int, b: int, d_orig: np.ndarray, a_orig: np.ndarray,
+                 ds: float, de: float, as_: float, ae: float) -> tuple:
+    """Spring (SPEC 3.3) plus angle (SPEC 3.4) recover force on ball p of the fiber [a, b)."""
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+    # springs to p-1 and p+1
+    for side in range(2):
+        if side == 0:
+            if p == a:
+                continue
+            q = p - 1
+            D = d_orig[q]
+        else:
+            if p == b - 1:
+                continue
+            q = p + 1
+            D = d_orig[p]
+        vx = px - x[q, 0]
+        vy = py - x[q, 1]
+        vz = pz - x[q, 2]
+        cur = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if D <= 0.0 or cur <= 0.0:
+            continue
+        dD = D - cur
+        fr = friction(abs(dD) / D, ds, de)
+        if fr > 0.0:
+            w = fr * dD / cur
+            fx += w * vx
+            fy += w * vy
+            fz += w * vz
+    # open angle spring at the joint (p-1, p, p+1)
+    if p > a and p < b - 1:
+        alpha0 = a_orig[p]
+        x1x, x1y, x1z = x[p - 1, 0], x[p - 1, 1], x[p - 1, 2]
+        x2x, x2y, x2z = x[p + 1, 0], x[p + 1, 1], x[p + 1, 2]
+        ax_, ay_, az_ = x1x - px, x1y - py, x1z - pz
+        bx_, by_, bz_ = x2x - px, x2y - py, x2z - pz
+        cx = ay_ * bz_ - az_ * by_
+        cy = az_ * bx_ - ax_ * bz_
+        cz = ax_ * by_ - ay_ * bx_
+        alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax_ * bx_ + ay_ * by_ + az_ * bz_)
+        fa = friction(alpha0 - alpha, as_, ae)
+        if fa > 0.0:
+            ux, uy, uz = x2x - x1x, x2y - x1y, x2z - x1z
+            L2 = ux * ux + uy * uy + uz * uz
+            if L2 > 0.0:
+                t = ((px - x1x) * ux + (py - x1y) * uy + (pz - x1z) * uz) / L2
+                mx = x1x + t * ux
+                my = x1y + t * uy
+                mz = x1z + t * uz
+                L = math.sqrt(L2)
+                h1 = t * L  # signed: the relation atan(h1/z) + atan(h2/z) = alpha holds with signs
+                h2 = (1.0 - t) * L
+                wx, wy, wz = mx - px, my - py, mz - pz
+                z = math.sqrt(wx * wx + wy * wy + wz * wz)
+                if z > 0.0:
+                    if h1 > 0.0 and h2 > 0.0:
+                        z0 = angle_z0(h1, h2, alpha0)
+                    else:
+                        z0 = 0.0  # foot outside the segment (a sharp fold): straighten onto the line
+                    w = fa * (z - z0) / z
+                    fx += w * wx
+                    fy += w * wy
+                    fz += w * wz
+    return fx, fy, fz
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def orientation_rotations(x: np.ndarray, offsets: np.ndarray, mu0: np.ndarray, os_: float, oe: float,
+                          weight: float, rot: np.ndarray, centre: np.ndarray) -> None:
+    """Per-fiber rotation (minus identity) pulling the chord back toward ``mu0`` (SPEC 3.7, opt-in).
+
+    The rotation about the fiber's centre of mass turns the chord by
+    ``weight * f(theta; os, oe) * theta`` toward ``mu0`` (axially: toward
+    whichever of ``mu0``, ``-mu0`` is nearer). Its largest displacements are
+    at the fiber ends.
+    """
+    nf = offsets.shape[0] - 1
+    for f in prange(nf):
+        a = offsets[f]
+        b = offsets[f + 1]
+        for i in range(3):
+            centre[f, i] = 0.0
+            for j in range(3):
+                rot[f, i, j] = 0.0
+        if b - a < 2:
+            continue
+        for i in range(a, b):
+            centre[f, 0] += x[i, 0]
+            centre[f, 1] += x[i, 1]
+            centre[f, 2] += x[i, 2]
+        inv = 1.0 / (b - a)
+        centre[f, 0] *= inv
+        centre[f, 1] *= inv
+        centre[f, 2] *= inv
+        cx = x[b - 1, 0] - x[a, 0]
+        cy = x[b - 1, 1] - x[a, 1]
+        cz = x[b - 1, 2] - x[a, 2]
+        n = math.sqrt(cx * cx + cy * cy + cz * cz)
+        if n == 0.0:
+            continue
+        cx /= n
+        cy /= n
+        cz /= n
+        tx, ty, tz = mu0[f, 0], mu0[f, 1], mu0[f, 2]
+        dot = cx * tx + cy * ty + cz * tz
+        if dot < 0.0:
+            tx, ty, tz, dot = -tx, -ty, -tz, -dot
+        kx = cy * tz - cz * ty
+        ky = cz * tx - cx * tz
+        kz = cx * ty - cy * tx
+        s = math.sqrt(kx * kx + ky * ky + kz * kz)
+        if s < 1e-15:
+            continue
+        theta = math.atan2(s, dot)
+        g = weight * friction(theta, os_, oe)
+        if g <= 0.0:
+            continue
+        ang = g * theta
+        kx /= s
+        ky /= s
+        kz /= s
+        sa = math.sin(ang)
+        omc = 1.0 - math.cos(ang)
+        # R - I = sin K + (1 - cos) K^2
+        rot[f, 0, 0] = omc * (kx * kx - 1.0)
+        rot[f, 0, 1] = -sa * kz + omc * kx * ky
+        rot[f, 0, 2] = sa * ky + omc * kx * kz
+        rot[f, 1, 0] = sa * kz + omc * kx * ky
+        rot[f, 1, 1] = omc * (ky * ky - 1.0)
+        rot[f, 1, 2] = -sa * kx + omc * ky * kz
+        rot[f, 2, 0] = -sa * ky + omc * kx * kz
+        rot[f, 2, 1] = sa * kx + omc * ky * kz
+        rot[f, 2, 2] = omc * (kz * kz - 1.0)
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def combine_and_move(x: np.ndarray, x_new: np.ndarray, fiber_id: np.ndarray, offsets: np.ndarray,
+                     d_orig: np.ndarray, a_orig: np.ndarray, f_rp: np.ndarray, rho: float,
+                     ds: float, de: float, as_: float, ae: float, f_max: float,
+                     use_orient: bool, rot: np.ndarray, centre: np.ndarray,
+                     rep_n: np.ndarray, rec_n: np.ndarray, tot_n: np.ndarray, disp: np.ndarray) -> None:
+    """``F = F_rp + rho (F_rs + F_ra [+ F_or])``, limited to ``f_max``; ``x_new = x + F`` (Jacobi).
+
+    Writes per-ball strengths ``|F_rp|``, ``|rho F_rec|``, ``|F_final|`` and the displacement.
+    """
+    n = x.shape[0]
+    for p in prange(n):
+        f = fiber_id[p]
+        a = offsets[f]
+        b = offsets[f + 1]
+        rx, ry, rz = _recover_one(x, p, a, b, d_orig, a_orig, ds, de, as_, ae)
+        if use_orient:
+            ox = x[p, 0] - centre[f, 0]
+            oy = x[p, 1] - centre[f, 1]
+            oz = x[p, 2] - centre[f, 2]
+            rx += rot[f, 0, 0] * ox + rot[f, 0, 1] * oy + rot[f, 0, 2] * oz
+            ry += rot[f, 1, 0] * ox + rot[f, 1, 1] * oy + rot[f, 1, 2] * oz
+            rz += rot[f, 2, 0] * ox + rot[f, 2, 1] * oy + rot[f, 2, 2] * oz
+        rx *= rho
+        ry *= rho
+        rz *= rho
+        gx, gy, gz = f_rp[p, 0], f_rp[p, 1], f_rp[p, 2]
+        rep_n[p] = math.sqrt(gx * gx + gy * gy + gz * gz)
+        rec_n[p] = math.sqrt(rx * rx + ry * ry + rz * rz)
+        tx = gx + rx
+        ty = gy + ry
+        tz = gz + rz
+        tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if tn > f_max:
+            sc = f_max / tn
+            tx *= sc
+            ty *= sc
+            tz *= sc
+            tn = f_max
+        tot_n[p] = tn
+        disp[p, 0] = tx
+        disp[p, 1] = ty
+        disp[p, 2] = tz
+        x_new[p, 0] = x[p, 0] + tx
+        x_new[p, 1] = x[p, 1] + ty
+        x_new[p, 2] = x[p, 2] + tz
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def recover_strengths(x: np.ndarray, fiber_id: np.ndarray, offsets: np.ndarray, d_orig: np.ndarray,
+                      a_orig: np.ndarray, rho: float, ds: float, de: float, as_: float, ae: float,
+                      out: np.ndarray) -> None:
+    """``|rho (F_rs + F_ra)|`` per ball, without moving anything (for reports after an end step)."""
+    for p in prange(x.shape[0]):
+        f = fiber_id[p]
+        rx, ry, rz = _recover_one(x, p, offsets[f], offsets[f + 1], d_orig, a_orig, ds, de, as_, ae)
+        out[p] = rho * math.sqrt(rx * rx + ry * ry + rz * rz)
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def block_sums(v: np.ndarray, out: np.ndarray) -> None:
+    """Sums of fixed blocks of ``BLOCK`` values (thread-count independent partial sums)."""
+    nb = out.shape[0]
+    n = v.shape[0]
+    for bidx in prange(nb):
+        s = 0.0
+        for i in range(bidx * BLOCK, min(n, (bidx + 1) * BLOCK)):
+            s += v[i]
+        out[bidx] = s
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def block_max(v: np.ndarray, out: np.ndarray) -> None:
+    """Maxima of fixed blocks of ``BLOCK`` values."""
+    nb = out.shape[0]
+    n = v.shape[0]
+    for bidx in prange(nb):
+        s = 0.0
+        for i in range(bidx * BLOCK, min(n, (bidx + 1) * BLOCK)):
+            if v[i] > s:
+                s = v[i]
+        out[bidx] = s
+
+
+def det_sum(v: np.ndarray) -> float:
+    """Deterministic sum: fixed blocks, then the block sums in order."""
+    n = v.shape[0]
+    if n == 0:
+        return 0.0
+    out = np.empty((n + BLOCK - 1) // BLOCK)
+    block_sums(v, out)
+    s = 0.0
+    for val in out:
+        s += float(val)
+    return s
+
+
+def det_max(v: np.ndarray) -> float:
+    n = v.shape[0]
+    if n == 0:
+        return 0.0
+    out = np.empty((n + BLOCK - 1) // BLOCK)
+    block_max(v, out)
+    return float(out.max())

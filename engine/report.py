@@ -1,0 +1,130 @@
+"""``report.json`` and ``history.csv`` (SPEC 5)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+
+from engine import distributions
+from engine.config import Config
+from engine.estimators import ESTIMATOR_KEYS, estimate
+from engine.packer import HISTORY_COLUMNS, RECORD_COLUMNS, Packer
+
+
+def requested(cfg: Config) -> dict:
+    """The requested model parameters of a configuration."""
+    fib = cfg.fibers
+    if fib.volume_fraction is not None:
+        vf = float(fib.volume_fraction)
+    else:
+        from engine.randomwalk import fiber_volume
+
+        vf = float(fib.count) * float(fiber_volume(distributions.mean(fib.length), distributions.mean(fib.radius)))
+        box = cfg.window.size
+        vf /= box[0] * box[1] * box[2]
+    return {
+        "volume_fraction": vf,
+        "length": distributions.mean(fib.length),
+        "radius": distributions.mean(fib.radius),
+        "kappa1": float(cfg.bending.kappa1),
+        "kappa2": float(cfg.bending.kappa2),
+        "beta": float(cfg.orientation.beta),
+    }
+
+
+def _clean(v: object) -> object:
+    """JSON-safe value: NaN and inf become null."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
+
+
+def build_report(packer: Packer, initial: dict | None = None, seconds: float | None = None) -> dict:
+    """The report of a finished (or stopped) packing.
+
+    Parameters
+    ----------
+    packer : Packer
+    initial : dict, optional
+        Estimators of the random walk; taken from the first history record if omitted.
+    seconds : float, optional
+        Wall time to report; defaults to the packer's stepping time.
+    """
+    cfg = packer.config
+    sysm = packer.system
+    if initial is None:
+        rec0 = packer.history.records[0] if packer.history.records else {}
+        initial = {k: rec0.get(k, math.nan) for k in ESTIMATOR_KEYS}
+    final = estimate(sysm, cfg.axis, cfg.estimators.voxel_size or None, full=True,
+                     softshell=float(cfg.packing.softshell), related_path=int(cfg.packing.related_path))
+    last = packer.last
+    rep = {
+        "status": packer.status,
+        "steps": packer.step_count,
+        "seconds": float(packer.seconds if seconds is None else seconds),
+        "n_fibers": sysm.n_fibers,
+        "n_balls": sysm.n_balls,
+        "seed": int(cfg.seed),
+        "requested": requested(cfg),
+        "initial": {k: initial.get(k, math.nan) for k in ESTIMATOR_KEYS},
+        "final": {
+            **{k: final[k] for k in ESTIMATOR_KEYS},
+            "volume_fraction_analytic": final["volume_fraction_analytic"],
+            "aspect_ratio": final["aspect_ratio"],
+            "max_overlap": final["max_overlap"],
+            "overlap_pairs": final["overlap_pairs"],
+            "orientation_tensor": final["orientation_tensor"],
+            "segment_orientation_tensor": final["segment_orientation_tensor"],
+        },
+        "forces": {
+            "stop_limit": packer.stop_limit(),
+            "stop_on": cfg.packing.stop_on,
+            "repulsion": last.repulsion if last else None,
+            "recover": last.recover if last else None,
+            "total": last.total if last else None,
+            "end_step": cfg.packing.end_step if packer.end_step_done else None,
+            "recover_after_end_step": packer.end_recover_strength if packer.end_step_done else None,
+        },
+    }
+    return _clean(rep)
+
+
+def write_json(obj: dict, path: str | Path) -> None:
+    """Write JSON atomically."""
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    os.replace(tmp, p)
+
+
+def write_history_csv(packer: Packer, path: str | Path) -> None:
+    """One row per step: ``step, repulsion, recover, total, max_overlap, overlap_pairs`` and the estimators.
+
+    Estimator columns are filled on the steps where they were recorded
+    (every ``estimators.every`` steps, and at the start and end) and empty
+    elsewhere. Step 0 (the random walk) is the first row when recorded.
+    """
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    cols = list(HISTORY_COLUMNS) + list(RECORD_COLUMNS)
+    rows = packer.history.rows()
+    recs = {r["step"]: r for r in packer.history.records}
+    have = {r["step"] for r in rows}
+    extra = [s for s in recs if s not in have]  # e.g. step 0 and the end-step record
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        out_rows = [{"step": s, **{k: recs[s].get(k, math.nan) for k in RECORD_COLUMNS}} for s in extra]
+        out_rows += rows
+        out_rows.sort(key=lambda r: r["step"])
+        for r in out_rows:
+            w.writerow(["" if (isinstance(r.get(c), float) and math.isnan(r.get(c))) or r.get(c) is None
+                        else r.get(c) for c in cols])
+    os.replace(tmp, p)

@@ -1,0 +1,160 @@
+"""Saving and loading a system (and a packer's progress) as ``.npz``.
+
+Layout (SPEC 5): ``x`` (N,3) float64 unwrapped centres, ``r`` (N,) float64,
+``offsets`` (F+1,) int64, ``box`` (3,) float64, plus ``mu``, ``mu0``,
+``d_orig``, ``a_orig`` and the packer's progress: ``step``, ``seed``,
+``status``, the packing parameters (``packing_json``), the generated radii
+``r_generated`` (for the end step and for Reset), the per-step history
+(``hist_*``) and the config (``config_toml``). The packing itself uses no
+random numbers after the walk, so the positions, radii and step counter are
+all the state an exact resume needs.
+
+Files are written atomically (to a temporary file, then renamed), so a kill
+at any moment never leaves a truncated state.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from engine.errors import StateError
+from engine.system import FiberSystem
+
+FORMAT_VERSION = 1
+REQUIRED = ("x", "r", "offsets", "box")
+
+
+def save_state(path: str | Path, system: FiberSystem, *, meta: dict[str, Any] | None = None,
+               arrays: dict[str, np.ndarray] | None = None) -> None:
+    """Write a system to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination ``.npz`` file.
+    system : FiberSystem
+        The system to save.
+    meta : dict, optional
+        JSON-serializable metadata (step, seed, status, config text, ...).
+    arrays : dict, optional
+        Further named arrays (history columns, generated radii, ...).
+    """
+    p = Path(path)
+    data: dict[str, np.ndarray] = {
+        "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+        "x": system.x, "r": system.r, "offsets": system.offsets, "box": system.box,
+        "mu": system.mu, "mu0": system.mu0, "d_orig": system.d_orig, "a_orig": system.a_orig,
+        "meta_json": np.array(json.dumps(meta or {}, sort_keys=True)),
+    }
+    for k, v in (arrays or {}).items():
+        data[k] = np.asarray(v)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, p)
+
+
+def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str, np.ndarray]]:
+    """Read a state file, checking its layout.
+
+    Returns
+    -------
+    system : FiberSystem
+    meta : dict
+        The metadata written with it (empty for a foreign minimal file).
+    arrays : dict
+        Every other array in the file.
+
+    Raises
+    ------
+    StateError
+        If the file is missing, not an npz, truncated, or inconsistent.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise StateError(str(p), "file not found")
+    if p.is_dir():
+        raise StateError(str(p), "is a directory, not a state file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            files = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as e:
+        raise StateError(str(p), f"not a readable .npz state file ({type(e).__name__}: {e})") from None
+    except Exception as e:  # zlib errors and friends from a truncated member
+        raise StateError(str(p), f"corrupt state file ({type(e).__name__}: {e})") from None
+    for k in REQUIRED:
+        if k not in files:
+            raise StateError(str(p), f"missing array {k!r}")
+    x, r, offsets, box = files["x"], files["r"], files["offsets"], files["box"]
+    if x.ndim != 2 or x.shape[1] != 3 or x.dtype.kind != "f":
+        raise StateError(str(p), f"x must be (N,3) float, got {x.shape} {x.dtype}")
+    n = x.shape[0]
+    if r.shape != (n,) or r.dtype.kind != "f":
+        raise StateError(str(p), f"r must be ({n},) float, got {r.shape} {r.dtype}")
+    if offsets.ndim != 1 or offsets.dtype.kind not in "iu" or len(offsets) < 1:
+        raise StateError(str(p), "offsets must be a 1-d integer array")
+    if offsets[0] != 0 or offsets[-1] != n or np.any(np.diff(offsets) < 1):
+        raise StateError(str(p), "offsets must start at 0, end at N and increase")
+    if box.shape != (3,) or not np.all(np.isfinite(box)) or np.any(box <= 0):
+        raise StateError(str(p), "box must be 3 positive numbers")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(r))):
+        raise StateError(str(p), "x or r holds NaN or inf")
+    if np.any(r <= 0):
+        raise StateError(str(p), "radii must be > 0")
+    nf = len(offsets) - 1
+    mu = files.get("mu")
+    if mu is None or mu.shape != (n, 3):
+        mu = _directions_from_centres(x, offsets)
+    mu0 = files.get("mu0")
+    if mu0 is None or mu0.shape != (nf, 3):
+        mu0 = _chords(x, offsets)
+    d_orig = files.get("d_orig")
+    a_orig = files.get("a_orig")
+    if d_orig is None or d_orig.shape != (n,) or a_orig is None or a_orig.shape != (n,):
+        from engine.randomwalk import original_geometry
+
+        d_orig, a_orig = original_geometry(np.ascontiguousarray(x, dtype=np.float64),
+                                           np.ascontiguousarray(offsets, dtype=np.int64))
+    system = FiberSystem(x, r, mu, offsets, box, mu0, d_orig, a_orig)
+    meta: dict[str, Any] = {}
+    if "meta_json" in files:
+        try:
+            meta = json.loads(str(files["meta_json"]))
+        except json.JSONDecodeError as e:
+            raise StateError(str(p), f"corrupt metadata ({e})") from None
+    skip = set(REQUIRED) | {"mu", "mu0", "d_orig", "a_orig", "meta_json", "format_version"}
+    arrays = {k: v for k, v in files.items() if k not in skip}
+    return system, meta, arrays
+
+
+def _directions_from_centres(x: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    mu = np.zeros_like(x, dtype=np.float64)
+    mu[:, 2] = 1.0
+    for f in range(len(offsets) - 1):
+        a, b = offsets[f], offsets[f + 1]
+        if b - a >= 2:
+            d = np.diff(x[a:b], axis=0)
+            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+            mu[a + 1:b] = d
+            mu[a] = d[0]
+    return mu
+
+
+def _chords(x: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(offsets) - 1, 3))
+    out[:, 2] = 1.0
+    for f in range(len(offsets) - 1):
+        a, b = offsets[f], offsets[f + 1]
+        c = x[b - 1] - x[a]
+        n = np.linalg.norm(c)
+        if n > 0:
+            out[f] = c / n
+    return out

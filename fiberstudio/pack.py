@@ -1,0 +1,210 @@
+"""The ``pack`` job: random walk, packing, end step and every output file.
+
+Shared by the ``pack`` command, sweeps and the reproduction scripts; it never
+imports Qt.
+
+Outputs in ``OUT/`` (SPEC 5): ``config.toml`` (fully resolved, with the seed),
+``state.npz``, ``report.json``, ``history.csv``, ``snapshot.png``, and with
+checkpoints ``checkpoint.npz`` (the state every N steps, written atomically).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from engine.config import Config, load_toml, save_toml
+from engine.errors import ConfigError, StateError
+from engine.packer import Packer
+from engine.randomwalk import random_walk
+from engine.report import build_report, write_history_csv, write_json
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3
+CHECKPOINT = "checkpoint.npz"
+
+
+def exit_code(status: str) -> int:
+    """Exit code of a finished run: 0 only for a converged hardcore packing (or a plain random walk)."""
+    return EXIT_OK if status in ("converged", "random_walk") else EXIT_NOT_CONVERGED
+
+
+@dataclass
+class PackResult:
+    status: str
+    report: dict
+    out: Path
+    packer: Packer
+
+
+class Progress:
+    """A tqdm bar over steps with the total force, the largest overlap and an estimate of the time left."""
+
+    def __init__(self, packer: Packer, quiet: bool) -> None:
+        self.packer = packer
+        self.bar = None
+        self.t0 = time.perf_counter()
+        self.tail: deque = deque(maxlen=100)
+        if not quiet:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=int(packer.config.packing.max_steps), initial=packer.step_count,
+                            unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=0.25,
+                            bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
+
+    def time_left(self) -> str:
+        """Extrapolate log(total force) over the last steps to the stop limit."""
+        if len(self.tail) < 20:
+            return "?"
+        (s0, f0, t0), (s1, f1, t1) = self.tail[0], self.tail[-1]
+        limit = self.packer.stop_limit()
+        if f1 <= limit:
+            return "0s"
+        if f0 <= 0 or f1 <= 0 or f1 >= f0 or s1 == s0:
+            return "?"
+        rate = (math.log(f0) - math.log(f1)) / (s1 - s0)
+        steps = (math.log(f1) - math.log(limit)) / rate
+        steps = min(steps, self.packer.config.packing.max_steps - s1)
+        return f"{steps * (t1 - t0) / (s1 - s0):.0f}s"
+
+    def __call__(self, packer: Packer, rec) -> None:
+        self.tail.append((rec.step, rec.total, time.perf_counter()))
+        if self.bar is not None:
+            self.bar.n = rec.step
+            self.bar.set_postfix_str(f"force {rec.total:.4g}/{packer.stop_limit():.3g}, "
+                                     f"overlap {rec.max_overlap:.3g}, left~{self.time_left()}", refresh=False)
+            self.bar.update(0)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.n = self.packer.step_count
+            self.bar.refresh()
+            self.bar.close()
+
+
+def prepare_out(out: str | Path) -> Path:
+    p = Path(out)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(str(p), None, f"cannot create output folder: {e.strerror}") from None
+    return p
+
+
+def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpoint_every: int = 0,
+             resume: bool = False, snapshot: bool = True, exports: tuple[str, ...] = (),
+             on_step: Callable | None = None) -> PackResult:
+    """Generate (or resume), pack, finish and write every output.
+
+    Parameters
+    ----------
+    cfg : Config or None
+        The configuration (ignored, and may be None, when resuming).
+    out : path
+        Output folder (created).
+    quiet : bool
+        No progress bar.
+    checkpoint_every : int
+        Write ``checkpoint.npz`` every this many steps (0: never).
+    resume : bool
+        Continue from ``out/checkpoint.npz`` with ``out/config.toml``.
+    snapshot : bool
+        Render ``snapshot.png`` (skipped with a warning if rendering fails).
+    exports : tuple of str
+        Extra files: any of ``vtp``, ``stl``, ``ply``, ``tiff``, ``vti``, ``raw``.
+    on_step : callable, optional
+        Extra callback ``(packer, record)``.
+    """
+    outp = prepare_out(out)
+    t_start = time.perf_counter()
+    if resume:
+        ck = outp / CHECKPOINT
+        if not (outp / "config.toml").exists():
+            raise ConfigError("resume", str(outp), "no config.toml in this folder; nothing to resume")
+        cfg = load_toml(outp / "config.toml")
+        if ck.exists():
+            packer = Packer.load(str(ck), cfg)
+        else:
+            system = random_walk(cfg)
+            packer = Packer(system, cfg)
+    else:
+        assert cfg is not None
+        save_toml(cfg, outp / "config.toml")
+        system = random_walk(cfg)
+        packer = Packer(system, cfg)
+    initial = dict(packer.history.records[0]) if packer.history.records else None
+    prog = Progress(packer, quiet)
+    last_ck = [packer.step_count]
+
+    def callback(pk: Packer, rec) -> None:
+        prog(pk, rec)
+        if checkpoint_every and pk.step_count - last_ck[0] >= checkpoint_every:
+            pk.save(str(outp / CHECKPOINT))
+            last_ck[0] = pk.step_count
+        if on_step is not None:
+            on_step(pk, rec)
+
+    try:
+        if cfg.packing.max_steps == 0:
+            packer.status = "random_walk"
+        elif packer.status == "running" or (packer.status == "converged" and not packer.end_step_done):
+            if not packer.converged:
+                packer.run(callback=callback)
+        status = packer.finish()
+    finally:
+        prog.close()
+    packer.save(str(outp / "state.npz"))
+    report = build_report(packer, initial=initial, seconds=packer.seconds)
+    report["wall_seconds"] = time.perf_counter() - t_start
+    write_json(report, outp / "report.json")
+    write_history_csv(packer, outp / "history.csv")
+    if snapshot:
+        _snapshot(packer, outp / "snapshot.png", quiet)
+    for fmt in exports:
+        _export(packer, outp, fmt)
+    return PackResult(status, report, outp, packer)
+
+
+def _snapshot(packer: Packer, path: Path, quiet: bool) -> None:
+    try:
+        from fiberstudio.render import render_system
+    except ImportError:
+        return
+    try:
+        render_system(packer.system, str(path), size=(800, 600))
+    except Exception as e:  # rendering is a convenience; never lose the packing over it
+        if not quiet:
+            print(f"warning: snapshot.png not written: {e}", file=sys.stderr)
+
+
+EXPORT_FORMATS = ("vtp", "stl", "ply", "tiff", "vti", "raw")
+
+
+def parse_exports(text: str | None) -> tuple[str, ...]:
+    if not text:
+        return ()
+    items = tuple(t.strip().lower() for t in text.split(",") if t.strip())
+    for t in items:
+        if t not in EXPORT_FORMATS:
+            raise ConfigError("export", t, "must be a comma-separated list of " + ", ".join(EXPORT_FORMATS))
+    return items
+
+
+def _export(packer: Packer, outp: Path, fmt: str) -> None:
+    from fiberstudio import export as ex
+
+    target = outp / f"fibers.{'tif' if fmt == 'tiff' else fmt}"
+    if fmt == "vtp":
+        ex.export_vtp(packer.system, str(target))
+    elif fmt in ("stl", "ply"):
+        ex.export_tubes(packer.system, str(target), fmt=fmt)
+    else:
+        ex.export_voxels(packer.system, str(target), fmt=fmt,
+                         voxel_size=packer.config.estimators.voxel_size or None)
+
+
+__all__ = ["run_pack", "PackResult", "exit_code", "parse_exports", "StateError"]

@@ -14,9 +14,9 @@ import math
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from engine.config import Config, load_toml, save_toml
 from engine.errors import ConfigError, StateError
@@ -126,13 +126,17 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
         if not (outp / "config.toml").exists():
             raise ConfigError("resume", str(outp), "no config.toml in this folder; nothing to resume")
         cfg = load_toml(outp / "config.toml")
+        for stale in outp.glob(f".{CHECKPOINT}.*.tmp"):  # left by a kill during a checkpoint write
+            stale.unlink(missing_ok=True)
         if ck.exists():
             packer = Packer.load(str(ck), cfg)
+            _restore_last(packer)
         else:
             system = random_walk(cfg)
             packer = Packer(system, cfg)
     else:
         assert cfg is not None
+        (outp / CHECKPOINT).unlink(missing_ok=True)  # never resume a new config from an old run's checkpoint
         save_toml(cfg, outp / "config.toml")
         system = random_walk(cfg)
         packer = Packer(system, cfg)
@@ -167,6 +171,16 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
     for fmt in exports:
         _export(packer, outp, fmt)
     return PackResult(status, report, outp, packer)
+
+
+def _restore_last(packer: Packer) -> None:
+    """Set ``packer.last`` from the resumed history, so the report's force strengths match an uninterrupted run."""
+    h = packer.history
+    if packer.last is None and len(h):
+        from engine.packer import StepRecord
+
+        packer.last = StepRecord(int(h.step[-1]), h.repulsion[-1], h.recover[-1], h.total[-1], h.max_overlap[-1],
+                                 int(h.overlap_pairs[-1]), bool(packer.converged))
 
 
 def _snapshot(packer: Packer, path: Path, quiet: bool) -> None:

@@ -197,9 +197,17 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _finite(v: float) -> bool:
+    """``math.isfinite`` that is False (instead of raising) for integers too large for a float."""
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 def _check_range(f: Field, v: float, key: str | None = None) -> None:
     key = key or f.key
-    if not math.isfinite(v):
+    if not _finite(v):
         raise ConfigError(key, v, f"must be a finite number in {f.range_text()}")
     bad = False
     if f.lo is not None and (v < f.lo or (f.lo_open and v == f.lo)):
@@ -214,6 +222,8 @@ def _check_float(f: Field, v: Any, key: str | None = None) -> float:
     key = key or f.key
     if not _is_number(v):
         raise ConfigError(key, v, f"must be a number in {f.range_text()}")
+    if not _finite(v):
+        raise ConfigError(key, v, f"must be a finite number in {f.range_text()}")
     v = float(v)
     _check_range(f, v, key)
     return v
@@ -237,7 +247,7 @@ def _check_dist(f: Field, v: Any) -> float | dict:
     if "dist" not in v:
         raise ConfigError(f.key + ".dist", None, "is missing; one of " + ", ".join(DIST_PARAMS))
     name = v["dist"]
-    if name not in DIST_PARAMS:
+    if not isinstance(name, str) or name not in DIST_PARAMS:
         raise ConfigError(f.key + ".dist", name, "must be one of " + ", ".join(repr(d) for d in DIST_PARAMS))
     want = DIST_PARAMS[name]
     out: dict = {"dist": name}
@@ -249,7 +259,7 @@ def _check_dist(f: Field, v: Any) -> float | dict:
             raise ConfigError(f"{f.key}.{k}", None, f"is required for dist {name!r}")
         val = v[k]
         sub = f"{f.key}.{k}"
-        if not _is_number(val) or not math.isfinite(float(val)):
+        if not _is_number(val) or not _finite(val):
             raise ConfigError(sub, val, "must be a finite number")
         val = float(val)
         if k in ("mean", "value", "shape", "scale", "high") and val <= 0:
@@ -302,7 +312,7 @@ def _check_value(f: Field, v: Any) -> Any:
             if v not in AXES:
                 raise ConfigError(f.key, v, "must be 'x', 'y', 'z' or a 3-vector")
             return v
-        if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_is_number(c) for c in v):
+        if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_is_number(c) and _finite(c) for c in v):
             raise ConfigError(f.key, v, "must be 'x', 'y', 'z' or a 3-vector")
         vv = [float(c) for c in v]
         n = math.sqrt(sum(c * c for c in vv))
@@ -481,6 +491,9 @@ class Config:
                 d["fibers"]["count"] = None
             if k == "fibers.count" and v is not None:
                 d["fibers"]["volume_fraction"] = None
+            if _is_dist_subkey(k) and not isinstance(_get_dotted(d, k.rsplit(".", 1)[0]), dict):
+                parent = k.rsplit(".", 1)[0]
+                raise ConfigError(k, v, f"{parent} is a number, not a table; set {parent} = {{dist = ..., ...}}")
             _set_dotted(d, k, v)
         return Config(_strip_none(d))
 
@@ -534,7 +547,7 @@ def loads_toml(text: str, name: str = "config") -> Config:
     """Parse and validate TOML text."""
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, ValueError) as e:  # ValueError: integers beyond the int-string limit
         raise ConfigError(name, None, f"invalid TOML: {e}") from None
     return Config(data)
 
@@ -566,7 +579,7 @@ def parse_value(text: str) -> Any:
     """
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, ValueError):
         return text.strip()
 
 

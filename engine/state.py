@@ -130,9 +130,30 @@ def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str,
             meta = json.loads(str(files["meta_json"]))
         except json.JSONDecodeError as e:
             raise StateError(str(p), f"corrupt metadata ({e})") from None
+        if not isinstance(meta, dict):
+            raise StateError(str(p), "corrupt metadata (not a JSON object)")
     skip = set(REQUIRED) | {"mu", "mu0", "d_orig", "a_orig", "meta_json", "format_version"}
     arrays = {k: v for k, v in files.items() if k not in skip}
+    _check_history(p, arrays)
     return system, meta, arrays
+
+
+def _check_history(p: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A packer history, when present, must be complete 1-d columns of one length (``hist_*``, ``rec_*``)."""
+    from engine.packer import HISTORY_COLUMNS
+
+    for prefix, required in (("hist_", HISTORY_COLUMNS), ("rec_", ("step",))):
+        cols = {k: v for k, v in arrays.items() if k.startswith(prefix)}
+        if f"{prefix}step" not in cols:
+            continue
+        for c in required:
+            if f"{prefix}{c}" not in cols:
+                raise StateError(str(p), f"incomplete history: missing array {prefix}{c!s}")
+        n = cols[f"{prefix}step"].shape
+        for k, v in cols.items():
+            if v.ndim != 1 or v.shape != n or v.dtype.kind not in "iuf":
+                raise StateError(str(p), f"history array {k} must be 1-d numbers of length {n[0] if n else 0}, "
+                                         f"got {v.shape} {v.dtype}")
 
 
 def _directions_from_centres(x: np.ndarray, offsets: np.ndarray) -> np.ndarray:

@@ -85,6 +85,8 @@ def cmd_presets(args: argparse.Namespace) -> int:
 
 
 def cmd_pack(args: argparse.Namespace) -> int:
+    # validate the cheap things first: a bad config fails before numba and scipy are imported
+    cfg = None if args.resume else _config_from_args(args) if (args.config or args.preset) else None
     from fiberstudio.pack import exit_code, parse_exports, run_pack
 
     _set_threads(args.threads)
@@ -99,11 +101,11 @@ def cmd_pack(args: argparse.Namespace) -> int:
     else:
         if not args.out:
             raise UsageError("out", "give an output folder with -o OUT")
-        cfg = _config_from_args(args)
+        if cfg is None:
+            cfg = _config_from_args(args)
         res = run_pack(cfg, args.out, quiet=args.quiet, checkpoint_every=args.checkpoint_every or 0,
                        snapshot=not args.no_snapshot, exports=exports)
-    if not args.quiet or True:
-        _print_report(res.report, res.out)
+    _print_report(res.report, res.out)
     return exit_code(res.status)
 
 

@@ -1,0 +1,252 @@
+"""Neighbour search (engine/cellgrid.py) and a fiber meeting itself through the periodic boundary."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from engine.cellgrid import CellGrid, brute_force_pairs, grid_dims, periodic_distance
+from engine.config import Config
+from engine.errors import ConfigError
+from engine.packer import Packer
+from engine.system import FiberSystem
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(old)
+
+
+def my_pairs(x, box, cutoff):
+    """Independent O(N^2) reference: minimum over the 27 images of every difference."""
+    box = np.asarray(box, dtype=np.float64)
+    n = len(x)
+    d = x[:, None, :] - x[None, :, :]
+    d = d - box * np.round(d / box)
+    best = np.full((n, n), np.inf)
+    for s in itertools.product((-1, 0, 1), repeat=3):
+        e = d + np.array(s) * box
+        best = np.minimum(best, np.sqrt((e * e).sum(axis=-1)))
+    i, j = np.nonzero(np.triu(best < cutoff, k=1))
+    return np.stack([i, j], axis=1).astype(np.int64)
+
+
+def check(x, box, cutoff):
+    got = CellGrid(x, np.asarray(box, dtype=np.float64), cutoff).pairs()
+    ref = brute_force_pairs(x, np.asarray(box, dtype=np.float64), cutoff)
+    assert got.dtype == np.int64 and got.shape[1] == 2
+    assert got.tolist() == ref.tolist()  # exactly: same pairs, once each, sorted
+    assert ref.tolist() == my_pairs(x, box, cutoff).tolist()
+    return got
+
+
+CASES = [
+    # (box, cutoff, n): cells per axis = floor(box / cutoff)
+    ((10.0, 10.0, 10.0), 1.0, 300),  # 10 cells
+    ((2.0, 2.0, 2.0), 1.0, 60),  # exactly 2 cells on every axis
+    ((3.0, 3.0, 3.0), 1.0, 80),  # exactly 3 cells
+    ((2.0, 3.0, 7.5), 1.0, 120),  # 2, 3 and 7 cells, non-cubic
+    ((5.0, 6.0, 11.0), 2.5, 40),  # 2 cells on x (side = cutoff) and on y (side > cutoff)
+    ((2.2, 2.9, 2.0), 1.0, 70),  # 2 cells of side 1.1, 1.45 and 1.0
+    ((13.0, 4.1, 6.0), 2.05, 90),  # radii near the limit (4.1 = 2 x cutoff)
+]
+
+
+@pytest.mark.parametrize("box, cutoff, n", CASES)
+def test_pairs_equal_brute_force(box, cutoff, n):
+    rng = np.random.default_rng(n)
+    box_a = np.asarray(box)
+    for trial in range(3):
+        x = rng.random((n, 3)) * box_a
+        got = check(x, box, cutoff)
+        if trial == 0:
+            assert len(got) > 0
+    # the case really has the cell counts it claims (cells at least cutoff wide, at least 2 per axis)
+    dims = grid_dims(box_a, cutoff)
+    assert dims.tolist() == [max(2, int(math.floor(b / cutoff))) for b in box]
+    assert np.all(box_a / dims >= cutoff)
+
+
+@pytest.mark.parametrize("box, cutoff, n", CASES[:4])
+def test_unwrapped_coordinates_far_outside(box, cutoff, n):
+    rng = np.random.default_rng(7)
+    box_a = np.asarray(box)
+    x = rng.random((n, 3)) * box_a
+    shifts = rng.integers(-1000, 1000, size=(n, 3)) * box_a  # exact multiples: same wrapped points
+    xs = x + shifts
+    got = CellGrid(xs, box_a, cutoff).pairs()
+    assert got.tolist() == CellGrid(x, box_a, cutoff).pairs().tolist()
+    assert got.tolist() == my_pairs(x, box, cutoff).tolist()
+    # and a few points at non-integer offsets far away, against brute force on the same input
+    x2 = x + rng.uniform(-50, 50, size=(n, 3)) * box_a
+    check(x2, box, cutoff)
+
+
+def test_points_exactly_on_faces():
+    # binary fractions: all distances exact; a lattice of points on cell faces and window faces
+    box = (8.0, 8.0, 4.0)  # cutoff 2: 4, 4, 2 cells
+    g = np.array([0.0, 0.5, 2.0, 3.5, 4.0, 6.0, 7.5, 8.0, -2.0, 10.0])
+    gz = np.array([0.0, 2.0, 4.0, 1.5, -4.0])
+    x = np.array(list(itertools.product(g, g, gz)), dtype=np.float64)
+    check(x, box, 2.0)
+    check(x, box, 1.75)
+    # exactly 2 cells
+    x2 = np.array(list(itertools.product([0.0, 1.0, 2.0, 0.5, 1.5], repeat=3)), dtype=np.float64)
+    check(x2, (2.0, 2.0, 2.0), 1.0)
+    check(x2, (2.0, 2.0, 2.0), 0.75)
+
+
+def test_pair_at_exact_cutoff_is_excluded():
+    box = np.array([4.0, 4.0, 4.0])
+    x = np.array([[0.5, 0.5, 0.5], [2.5, 0.5, 0.5], [3.75, 0.5, 0.5]])  # distances 2, 1.25 (wrapped: 0.75+0.5)
+    assert CellGrid(x, box, 2.0).pairs().tolist() == [[0, 2], [1, 2]]
+
+
+def test_window_below_twice_cutoff_is_an_error():
+    with pytest.raises(ConfigError) as e:
+        grid_dims(np.array([10.0, 3.9, 10.0]), 2.0)
+    assert e.value.key == "window.size"
+
+
+def test_empty_and_single():
+    box = np.array([5.0, 5.0, 5.0])
+    assert CellGrid(np.zeros((0, 3)), box, 1.0).pairs().shape == (0, 2)
+    assert CellGrid(np.zeros((1, 3)), box, 1.0).pairs().shape == (0, 2)
+    # coincident points are a pair
+    assert CellGrid(np.ones((2, 3)), box, 1.0).pairs().tolist() == [[0, 1]]
+
+
+def test_periodic_distance_vs_27_images():
+    rng = np.random.default_rng(3)
+    for box in ([10.0, 10.0, 10.0], [3.0, 7.0, 1.5]):
+        box = np.asarray(box)
+        a = rng.uniform(-30, 30, size=(500, 3))
+        b = rng.uniform(-30, 30, size=(500, 3))
+        d = (a - b) - box * np.round((a - b) / box)
+        ref = np.full(500, np.inf)
+        for s in itertools.product((-1, 0, 1), repeat=3):
+            e = d + np.array(s) * box
+            ref = np.minimum(ref, np.sqrt((e * e).sum(axis=1)))
+        np.testing.assert_allclose(periodic_distance(a, b, box), ref, rtol=1e-12, atol=1e-9)
+        assert np.all(periodic_distance(a, b, box) <= 0.5 * np.linalg.norm(box) + 1e-12)
+    # broadcasting: one point against many
+    assert periodic_distance(np.zeros(3), np.array([[9.0, 0, 0], [0, 0, 5.0]]), np.full(3, 10.0)).tolist() == [1, 5]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# a fiber that meets itself through the boundary
+
+
+def straight_fiber(box, r, n, direction, start):
+    direction = np.asarray(direction, dtype=np.float64)
+    direction /= np.linalg.norm(direction)
+    x = np.asarray(start) + 0.5 * r * np.arange(n)[:, None] * direction
+    d_orig = np.full(n, 0.5 * r)
+    d_orig[-1] = 0.0
+    return FiberSystem(x=x, r=np.full(n, r), mu=np.tile(direction, (n, 1)), offsets=np.array([0, n]),
+                       box=np.asarray(box, dtype=np.float64), mu0=direction[None, :], d_orig=d_orig,
+                       a_orig=np.full(n, math.pi))
+
+
+def brute_repulsion(s: FiberSystem, related_path: int, softshell: float = 1.0):
+    """Repulsion of SPEC 3.1 by an O(N^2) numpy scan (minimum image over unwrapped centres)."""
+    n = s.n_balls
+    d = s.x[:, None, :] - s.x[None, :, :]
+    d -= s.box * np.round(d / s.box)
+    dist = np.sqrt((d * d).sum(axis=-1))
+    idx = np.arange(n)
+    related = (s.fiber_id[:, None] == s.fiber_id[None, :]) & (np.abs(idx[:, None] - idx[None, :]) <= related_path)
+    ov = np.maximum(0.0, softshell * (s.r[:, None] + s.r[None, :]) - dist)
+    ov[related] = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(ov > 0, 0.5 * ov / dist, 0.0)
+    f = (w[:, :, None] * d).sum(axis=1)
+    return f, ov
+
+
+def packer_for(s: FiberSystem, related_path: int) -> Packer:
+    cfg = Config({"seed": 1, "window": {"size": s.box.tolist()},
+                  "fibers": {"count": 1, "length": 10.0, "radius": float(s.r.max())},
+                  "packing": {"rho": 0.0, "related_path": related_path, "max_step": 100.0},
+                  "estimators": {"every": 0, "voxel_size": 1.0}})
+    return Packer(s, cfg)
+
+
+def test_fiber_meets_itself_through_the_boundary():
+    box = (20.0, 20.0, 20.0)
+    # 61 balls, 0.5 apart: 30 long along x (box 20) with a tilt that shifts z by 0.6 per period
+    s = straight_fiber(box, 1.0, 61, (20.0, 0.0, 0.6), (1.0, 10.0, 10.0))
+    f_ref, ov = brute_repulsion(s, 5)
+    touching = ov.max(axis=1) > 0
+    near, far = np.nonzero(touching)[0].min(), np.nonzero(touching)[0].max()
+    assert near < 10 and far > 50  # the near end meets the far end through the boundary
+    assert 0 < touching.sum() < 61
+    x_before = s.x.copy()
+    pk = packer_for(s, 5)
+    mo, cnt = pk.overlap_now()
+    assert mo == pytest.approx(ov.max(), rel=1e-12)
+    assert cnt == int(np.count_nonzero(np.triu(ov > 0)))
+    pk.step(1)
+    disp = pk.system.x - x_before
+    moved = np.linalg.norm(disp, axis=1) > 0
+    # exactly the balls with a non-related overlapping partner move, and they move by the repulsion
+    assert moved.tolist() == touching.tolist()
+    np.testing.assert_allclose(disp, f_ref, atol=1e-12)
+    assert pk.history.repulsion[-1] == pytest.approx(np.linalg.norm(f_ref, axis=1).sum(), rel=1e-12)
+
+
+def test_related_balls_never_repel():
+    box = (20.0, 20.0, 20.0)
+    s = straight_fiber(box, 1.0, 61, (20.0, 0.0, 0.6), (1.0, 10.0, 10.0))
+    x_before = s.x.copy()
+    pk = packer_for(s, 100)  # every ball of the fiber is related to every other
+    assert pk.overlap_now() == (0.0, 0)
+    pk.step(1)
+    assert np.array_equal(pk.system.x, x_before)
+    assert pk.history.repulsion[-1] == 0.0
+
+
+def test_related_path_boundary():
+    # balls 0.5 apart, radius 1: index distance 3 (1.5 apart) overlaps; related_path 2 lets them repel
+    s = straight_fiber((20.0, 20.0, 20.0), 1.0, 12, (1.0, 0.0, 0.0), (5.0, 5.0, 5.0))
+    f_ref, ov = brute_repulsion(s, 2)
+    assert ov.max() == pytest.approx(0.5)
+    x_before = s.x.copy()
+    pk = packer_for(s, 2)
+    pk.step(1)
+    np.testing.assert_allclose(pk.system.x - x_before, f_ref, atol=1e-12)
+    # end balls are pushed outward, along the fiber
+    assert (pk.system.x - x_before)[0, 0] < 0 and (pk.system.x - x_before)[-1, 0] > 0
+
+
+def test_repulsion_random_systems_vs_brute_force():
+    rng = np.random.default_rng(12)
+    cases = [((12.0, 12.0, 12.0), 12, 8), ((8.0, 13.0, 9.5), 15, 5), ((8.0, 8.0, 8.0), 6, 20),
+             ((4.0, 5.0, 6.5), 6, 5), ((4.0, 4.0, 4.0), 4, 4)]  # tiny windows: 2 x cutoff and a little more
+    for box, nf, k in cases:
+        # random chains with unwrapped coordinates, radii between 0.8 and 1
+        xs, offs, rs = [], [0], []
+        for _ in range(nf):
+            x0 = rng.uniform(-20, 20, size=3)
+            steps = rng.standard_normal((k - 1, 3))
+            steps = 0.45 * steps / np.linalg.norm(steps, axis=1, keepdims=True)
+            xs.append(np.vstack([x0, x0 + np.cumsum(steps, axis=0)]))
+            rs.append(rng.uniform(0.8, 1.0, size=k))
+            offs.append(offs[-1] + k)
+        x = np.vstack(xs)
+        n = len(x)
+        s = FiberSystem(x=x, r=np.concatenate(rs), mu=np.tile([0, 0, 1.0], (n, 1)), offsets=np.array(offs),
+                        box=np.asarray(box), mu0=np.tile([0, 0, 1.0], (nf, 1)), d_orig=np.zeros(n),
+                        a_orig=np.full(n, math.pi))
+        f_ref, _ = brute_repulsion(s, 3)
+        x_before = s.x.copy()
+        pk = packer_for(s, 3)
+        pk.step(1)
+        np.testing.assert_allclose(pk.system.x - x_before, f_ref, atol=1e-11)

@@ -1,0 +1,282 @@
+"""The ``fiberstudio pack`` command end to end (subprocesses of the console script)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from engine.config import Config, load_toml, loads_toml
+from engine.packer import Packer
+from engine.randomwalk import random_walk
+
+FIBERSTUDIO = str(Path(sys.executable).with_name("fiberstudio"))
+TIMEOUT = 300
+
+GOOD = """\
+[window]
+size = 20.0
+[fibers]
+volume_fraction = 0.3
+length = 8.0
+radius = 1.5
+[estimators]
+every = 5
+voxel_size = 1.0
+"""
+
+ESTIMATOR_KEYS = ("volume_fraction", "length", "radius", "kappa1", "kappa2", "beta")
+FINAL_EXTRA = ("volume_fraction_analytic", "aspect_ratio", "max_overlap", "orientation_tensor")
+
+
+def start(args, cwd):
+    return subprocess.Popen([FIBERSTUDIO, *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def finish(proc):
+    out, err = proc.communicate(timeout=TIMEOUT)
+    return proc.returncode, out, err
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Run the good and the not-converged pack at the same time, then a re-pack of the written config."""
+    d = tmp_path_factory.mktemp("cli")
+    (d / "good.toml").write_text(GOOD, encoding="utf-8")
+    pa = start(["pack", "good.toml", "-o", "A", "--quiet", "--no-snapshot"], d)
+    pb = start(["pack", "good.toml", "-o", "B", "--quiet", "--no-snapshot", "--set", "packing.max_steps=3",
+                "--seed", "7", "--set", "bending.kappa2=50"], d)
+    res = {"A": finish(pa), "B": finish(pb)}
+    pc = start(["pack", str(d / "A" / "config.toml"), "-o", "C", "--quiet", "--no-snapshot", "--threads", "1"], d)
+    res["C"] = finish(pc)
+    return d, res
+
+
+def report(d, name):
+    return json.loads((d / name / "report.json").read_text(encoding="utf-8"))
+
+
+def state(d, name):
+    with np.load(d / name / "state.npz") as z:
+        return {k: z[k] for k in ("x", "r", "offsets", "box")}
+
+
+def brute_max_overlap(x, r, offsets, box, related_path=5):
+    fid = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    dd = x[:, None, :] - x[None, :, :]
+    dd -= box * np.round(dd / box)
+    dist = np.sqrt((dd * dd).sum(axis=-1))
+    idx = np.arange(len(x))
+    related = (fid[:, None] == fid[None, :]) & (np.abs(idx[:, None] - idx[None, :]) <= related_path)
+    ov = r[:, None] + r[None, :] - dist
+    ov[related] = -np.inf
+    return ov.max()
+
+
+def test_converged_run_exit_0_and_outputs(runs):
+    d, res = runs
+    code, out, err = res["A"]
+    assert code == 0, err
+    for f in ("config.toml", "state.npz", "report.json", "history.csv"):
+        assert (d / "A" / f).is_file(), f
+    assert "converged" in out
+
+
+def test_config_toml_is_resolved_with_seed(runs):
+    d, _ = runs
+    text = (d / "A" / "config.toml").read_text(encoding="utf-8")
+    assert "seed" in loads_toml(text).to_dict()
+    assert any(line.startswith("seed") for line in text.splitlines())
+    written = load_toml(d / "A" / "config.toml")
+    assert written == loads_toml(GOOD)  # every default filled in, nothing changed
+    for table in ("[window]", "[fibers]", "[orientation]", "[bending]", "[packing]"):
+        assert table in text
+
+
+def test_repacking_the_written_config_gives_the_same_state(runs):
+    d, res = runs
+    assert res["C"][0] == 0, res["C"][2]
+    a, c = state(d, "A"), state(d, "C")
+    for k in a:
+        assert a[k].tobytes() == c[k].tobytes(), k
+    assert report(d, "A")["steps"] == report(d, "C")["steps"]
+
+
+def test_report_has_every_spec_key(runs):
+    d, _ = runs
+    rep = report(d, "A")
+    for k in ("status", "steps", "seconds", "n_fibers", "n_balls", "requested", "initial", "final"):
+        assert k in rep, k
+    for part in ("requested", "initial", "final"):
+        for k in ESTIMATOR_KEYS:
+            assert k in rep[part], (part, k)
+    for k in FINAL_EXTRA:
+        assert k in rep["final"], k
+    assert rep["status"] == "converged"
+    st = state(d, "A")
+    assert rep["n_balls"] == len(st["r"]) and rep["n_fibers"] == len(st["offsets"]) - 1
+    assert rep["steps"] > 0 and rep["seconds"] >= 0
+    # requested: what the config asked for
+    assert rep["requested"]["volume_fraction"] == pytest.approx(0.3)
+    assert rep["requested"]["length"] == 8.0 and rep["requested"]["radius"] == 1.5
+    assert (rep["requested"]["kappa1"], rep["requested"]["kappa2"], rep["requested"]["beta"]) == (10.0, 100.0, 1.0)
+    # final: recomputed independently from the state file
+    x, r, off, box = st["x"], st["r"], st["offsets"], st["box"]
+    assert brute_max_overlap(x, r, off, box) <= 0.0
+    assert rep["final"]["max_overlap"] == 0.0
+    lens = np.array([np.linalg.norm(np.diff(x[a:b], axis=0), axis=1).sum() for a, b in zip(off[:-1], off[1:])])
+    rbar = np.array([r[a:b].mean() for a, b in zip(off[:-1], off[1:])])
+    assert rep["final"]["length"] == pytest.approx(lens.mean(), rel=1e-9)
+    assert rep["final"]["radius"] == pytest.approx(r.mean(), rel=1e-12)
+    vol = (math.pi * rbar**2 * lens + 4 / 3 * math.pi * rbar**3).sum() / np.prod(box)
+    assert rep["final"]["volume_fraction_analytic"] == pytest.approx(vol, rel=1e-9)
+    assert rep["final"]["aspect_ratio"] == pytest.approx(np.mean((2 * rbar + lens) / (2 * rbar)), rel=1e-9)
+    assert 0 < rep["final"]["volume_fraction"] <= vol * 1.05
+    A = np.array(rep["final"]["orientation_tensor"])
+    assert A.shape == (3, 3) and np.allclose(A, A.T) and np.trace(A) == pytest.approx(1.0)
+    # initial: the random walk, which is far from hardcore
+    assert rep["initial"]["volume_fraction"] > 0
+    assert rep["initial"]["length"] == pytest.approx(8.0, abs=1.5 / 4)
+
+
+def test_history_csv(runs):
+    d, _ = runs
+    with open(d / "A" / "history.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    header = rows[0]
+    assert header[:5] == ["step", "repulsion", "recover", "total", "max_overlap"]
+    for k in ESTIMATOR_KEYS:
+        assert k in header
+    body = [dict(zip(header, row)) for row in rows[1:]]
+    steps = [int(b["step"]) for b in body]
+    rep = report(d, "A")
+    assert steps == list(range(0, rep["steps"] + 1))  # step 0 (random walk) and one row per step
+    for b in body[1:]:
+        assert float(b["repulsion"]) >= 0 and float(b["recover"]) >= 0 and float(b["total"]) >= 0
+    n_fibers = rep["n_fibers"]
+    assert float(body[-1]["total"]) < 0.002 * 20.0 * n_fibers  # the paper's stop criterion
+    assert all(float(b["total"]) >= 0.002 * 20.0 * n_fibers for b in body[1:-1])
+    recorded = [int(b["step"]) for b in body if b["volume_fraction"] != ""]
+    assert 0 in recorded and 5 in recorded
+
+
+def test_not_converged_exit_3_outputs_written_and_overrides(runs):
+    d, res = runs
+    code, out, err = res["B"]
+    assert code == 3, err
+    rep = report(d, "B")
+    assert rep["status"] == "not_converged" and rep["steps"] == 3
+    cfg = load_toml(d / "B" / "config.toml")
+    assert cfg.seed == 7 and cfg.packing.max_steps == 3 and cfg.bending.kappa2 == 50.0
+    assert (d / "B" / "history.csv").is_file() and (d / "B" / "state.npz").is_file()
+    # the state is the in-process random walk of that config plus 3 steps (and a different seed than A's)
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        pk = Packer(random_walk(cfg), cfg)
+        pk.run()
+    finally:
+        numba.set_num_threads(old)
+    st = state(d, "B")
+    assert st["x"].tobytes() == pk.system.x.tobytes()
+    assert st["r"].tobytes() == pk.system.r.tobytes()
+    assert not np.array_equal(st["x"][:3], state(d, "A")["x"][:3])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# bad input: exit 2, one line on stderr naming the key, no traceback
+
+BAD = {
+    "bad_type": ('[packing]\nrho = "abc"\n', "packing.rho"),
+    "out_of_range": ("[packing]\nrho = 2.0\n", "packing.rho"),
+    "unknown_table": ("[fibres]\ncount = 3\n", "fibres"),
+    "unknown_key": ("[packing]\nrhoo = 0.1\n", "packing.rhoo"),
+    "count_and_fraction": ("[fibers]\ncount = 3\nvolume_fraction = 0.1\n", ("fibers.volume_fraction", "fibers.count")),
+    "bad_dist_name": ('[fibers]\nlength = {dist = "cauchy", mean = 3.0}\n', "fibers.length.dist"),
+    "missing_dist_param": ('[fibers]\nlength = {dist = "normal", mean = 3.0}\n', "fibers.length.sd"),
+    "window_too_small": ("[window]\nsize = 15.0\n[fibers]\nradius = 5.0\n", "window.size"),
+    "negative_seed": ("seed = -1\n", "seed"),
+    "bad_axis": ('[orientation]\naxis = "w"\n', "orientation.axis"),
+    "stop_on_typo": ('[packing]\nstop_on = "strenghts"\n', "packing.stop_on"),
+    "radius_mode": ('[fibers]\nradius_mode = "per_ball"\n', "fibers.radius_mode"),
+    "invalid_toml": ("[packing\nrho = 0.1\n", "{path}"),
+    "huge_integer": ("seed = " + "9" * 5000 + "\n", "{path}"),
+    "missing_file": (None, "{path}"),
+}
+BAD_ARGS = {
+    "set_out_of_range": (["--set", "packing.rho=5"], "packing.rho"),
+    "set_unknown": (["--set", "packing.nope=1"], "packing.nope"),
+    "set_dist_subkey_of_number": (["--set", "fibers.length.mean=3"], "fibers.length.mean"),
+    "seed_negative": (["--seed", "-4"], "seed"),
+}
+
+
+ALL_BAD = {**BAD, **BAD_ARGS}
+# every case runs in-process through the console script's entry point (fiberstudio.cli.main); these also run
+# as real subprocesses of .venv/bin/fiberstudio (each one costs ~1 s of CPU for the numba/scipy imports)
+SUBPROCESS_CASES = ("bad_type", "window_too_small", "invalid_toml", "missing_file", "count_and_fraction",
+                    "set_dist_subkey_of_number")
+
+
+def bad_argv(name, d):
+    if name in BAD:
+        text = BAD[name][0]
+        path = d / f"{name}.toml"
+        if text is not None:
+            path.write_text(text, encoding="utf-8")
+        return ["pack", str(path), "-o", str(d / f"out_{name}"), "--quiet", "--no-snapshot"], path
+    (d / "good.toml").write_text(GOOD, encoding="utf-8")
+    return (["pack", str(d / "good.toml"), "-o", str(d / f"out_{name}"), "--quiet", "--no-snapshot",
+             *BAD_ARGS[name][0]], d / "good.toml")
+
+
+def check_one_line(name, code, out, err, path):
+    key = ALL_BAD[name][1]
+    keys = key if isinstance(key, tuple) else (key,)
+    keys = tuple(k.replace("{path}", str(path)) for k in keys)
+    assert code == 2, (code, err)
+    assert "Traceback" not in err and "Traceback" not in out
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert any(lines[0].startswith(f"error: {k}:") for k in keys), lines[0]
+    assert len(lines[0]) > len("error: ") + len(keys[0]) + 5  # and a reason
+
+
+@pytest.mark.parametrize("name", list(ALL_BAD))
+def test_bad_input_exits_2_with_one_line(name, tmp_path, capsys):
+    from fiberstudio.cli import main
+
+    argv, path = bad_argv(name, tmp_path)
+    code = main(argv)  # an exception escaping here would be a traceback for the user
+    cap = capsys.readouterr()
+    check_one_line(name, code, cap.out, cap.err, path)
+    assert not (tmp_path / f"out_{name}" / "state.npz").exists()
+
+
+@pytest.fixture(scope="module")
+def bad_subprocess_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    procs = {}
+    for name in SUBPROCESS_CASES:
+        argv, path = bad_argv(name, d)
+        procs[name] = (start(argv, d), path)
+    return {name: (finish(p), path) for name, (p, path) in procs.items()}
+
+
+@pytest.mark.parametrize("name", SUBPROCESS_CASES)
+def test_bad_input_subprocess(bad_subprocess_runs, name):
+    (code, out, err), path = bad_subprocess_runs[name]
+    check_one_line(name, code, out, err, path)
+
+
+def test_config_used_by_bad_runs_is_really_good():
+    # the BAD_ARGS cases fail because of their arguments only
+    Config(loads_toml(GOOD).to_dict())

@@ -1,0 +1,214 @@
+"""Estimators of SPEC 4 (engine/estimators.py) on systems with known answers."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from engine.estimators import (
+    analytic_volume_fraction,
+    aspect_ratio,
+    beta_mle,
+    chords,
+    estimate,
+    fiber_lengths,
+    kappa_hats,
+    mean_length,
+    mean_radius,
+    orientation_tensor,
+    overlap_pairs,
+    overlap_stats,
+    segment_orientation_tensor,
+    voxel_volume_fraction,
+)
+from engine.sampling import beta_orientations
+from engine.system import FiberSystem
+
+
+def build(chains, radii, box):
+    """FiberSystem from a list of (k_i, 3) centre arrays and per-chain radius (number or array)."""
+    x = np.vstack(chains)
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in chains])])
+    r = np.concatenate([np.full(len(c), rr) if np.isscalar(rr) else np.asarray(rr) for c, rr in zip(chains, radii)])
+    n, nf = len(x), len(chains)
+    mu0 = np.tile([0.0, 0.0, 1.0], (nf, 1))
+    return FiberSystem(x=x, r=r, mu=np.tile([0.0, 0.0, 1.0], (n, 1)), offsets=offsets,
+                       box=np.asarray(box, dtype=np.float64), mu0=mu0, d_orig=np.zeros(n), a_orig=np.full(n, math.pi))
+
+
+def straight(x0, direction, k, step):
+    d = np.asarray(direction, dtype=np.float64)
+    d /= np.linalg.norm(d)
+    return np.asarray(x0, dtype=np.float64) + step * np.arange(k + 1)[:, None] * d
+
+
+def unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def test_straight_fibers():
+    rng = np.random.default_rng(1)
+    r, k = 2.0, 12
+    chains = [straight(rng.uniform(0, 50, 3), rng.standard_normal(3), k, r / 2) for _ in range(10)]
+    s = build(chains, [r] * 10, (50.0, 50.0, 50.0))
+    k1, k2 = kappa_hats(s)
+    assert k1 > 1e12 and k2 > 1e12  # inf, or very large from rounding
+    np.testing.assert_allclose(fiber_lengths(s), k * r / 2, rtol=1e-12)
+    assert mean_length(s) == pytest.approx(k * r / 2, rel=1e-12)
+    assert mean_radius(s) == r
+    assert aspect_ratio(s) == pytest.approx((2 * r + k * r / 2) / (2 * r), rel=1e-12)
+
+
+def test_kappa_hats_closed_form_for_a_zigzag():
+    # one fiber whose segments alternate between two directions at +-t from the chord
+    t = 0.2
+    a = np.array([math.sin(t), 0.0, math.cos(t)])
+    b = np.array([-math.sin(t), 0.0, math.cos(t)])
+    segs = [a, b] * 5
+    x = np.vstack([np.zeros(3), np.cumsum(segs, axis=0)])
+    s = build([x], [0.5], (100.0, 100.0, 100.0))
+    # chord along z; |mu - mubar|^2 = 2 - 2 cos t; |mu_i - mu_i+1|^2 = 4 sin^2 t
+    k1, k2 = kappa_hats(s)
+    assert k1 == pytest.approx(1.0 / (2 - 2 * math.cos(t)), rel=1e-10)
+    assert k2 == pytest.approx(2.0 / (4 * math.sin(t) ** 2), rel=1e-10)
+
+
+def test_lengths_use_unwrapped_centres():
+    # a chain crossing the boundary many times: length is still the polyline length
+    x = straight([9.0, 9.0, 9.0], [1.0, 0.3, 0.0], 80, 0.5)
+    s = build([x], [1.0], (10.0, 10.0, 10.0))
+    assert fiber_lengths(s)[0] == pytest.approx(40.0, rel=1e-12)
+    np.testing.assert_allclose(chords(s)[0], unit([1.0, 0.3, 0.0]), atol=1e-12)
+
+
+@pytest.mark.parametrize("beta", [0.1, 1.0, 10.0])
+def test_beta_mle_recovers_beta(beta):
+    d = beta_orientations(np.random.default_rng(77), 5000, beta)
+    assert beta_mle(d) == pytest.approx(beta, rel=0.05)
+    # axial: flipping any subset of directions changes nothing
+    flip = np.where(np.random.default_rng(1).random(5000) < 0.5, -1.0, 1.0)
+    assert beta_mle(d * flip[:, None]) == pytest.approx(beta_mle(d), rel=1e-6)
+
+
+def test_beta_mle_other_axis_and_likelihood_maximum():
+    axis = unit([1.0, -1.0, 0.5])
+    d = beta_orientations(np.random.default_rng(5), 5000, 0.3, tuple(axis))
+    b = beta_mle(d, tuple(axis))
+    assert b == pytest.approx(0.3, rel=0.05)
+    # b maximises the likelihood of SPEC 4 (checked on a grid, independent of the optimiser)
+    u2 = (d @ axis) ** 2
+
+    def ll(beta):
+        return len(u2) * math.log(beta) - 1.5 * np.sum(np.log1p((beta * beta - 1) * u2))
+
+    grid = np.exp(np.linspace(math.log(b) - 0.2, math.log(b) + 0.2, 41))
+    assert ll(b) >= max(ll(g) for g in grid) - 1e-6
+
+
+def test_voxel_volume_fraction_single_ball():
+    box = (20.0, 20.0, 20.0)
+    r = 5.0
+    s = build([np.array([[3.0, 17.5, 10.0]])], [r], box)  # crosses two faces
+    ref = 4.0 / 3.0 * math.pi * r**3 / 8000.0
+    assert voxel_volume_fraction(s, voxel_size=0.25) == pytest.approx(ref, rel=0.01)
+    assert voxel_volume_fraction(s) == pytest.approx(ref, rel=0.03)  # default voxel r/5
+    # the analytic fraction of a one-ball fiber is the ball volume
+    assert analytic_volume_fraction(s) == pytest.approx(ref, rel=1e-12)
+
+
+def test_voxel_volume_fraction_union_of_two_overlapping_balls():
+    r, dd = 4.0, 4.0
+    box = (24.0, 24.0, 24.0)
+    s = build([np.array([[10.0, 12.0, 12.0]]), np.array([[14.0, 12.0, 12.0]])], [r, r], box)
+    lens = math.pi * (4 * r + dd) * (2 * r - dd) ** 2 / 12  # volume of the lens of two equal balls
+    ref = (2 * 4 / 3 * math.pi * r**3 - lens) / 24.0**3
+    assert voxel_volume_fraction(s, voxel_size=0.2) == pytest.approx(ref, rel=0.01)
+
+
+def test_orientation_tensor_known_directions():
+    z = np.tile([0.0, 0.0, 1.0], (10, 1))
+    np.testing.assert_allclose(orientation_tensor(z), np.diag([0.0, 0.0, 1.0]), atol=1e-15)
+    np.testing.assert_allclose(orientation_tensor(-z), np.diag([0.0, 0.0, 1.0]), atol=1e-15)
+    iso = beta_orientations(np.random.default_rng(3), 40000, 1.0)
+    A = orientation_tensor(iso)
+    np.testing.assert_allclose(A, np.eye(3) / 3, atol=0.01)
+    assert np.trace(A) == pytest.approx(1.0, abs=1e-12)
+    # half x, half y
+    d = np.vstack([np.tile([1.0, 0, 0], (3, 1)), np.tile([0, -1.0, 0], (3, 1))])
+    np.testing.assert_allclose(orientation_tensor(d), np.diag([0.5, 0.5, 0.0]), atol=1e-15)
+    # weights
+    np.testing.assert_allclose(orientation_tensor(d, np.array([1, 1, 1, 0, 0, 0.0])), np.diag([1.0, 0, 0]), atol=1e-15)
+
+
+def test_segment_orientation_tensor_length_weighted():
+    # an L-shaped chain: 3 x-segments of length 1 and 1 z-segment of length 1, plus a separate z fiber
+    a = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [3, 0, 1.0]])
+    b = straight([5.0, 5.0, 5.0], [0, 0, 1.0], 2, 2.0)  # 2 segments of length 2
+    s = build([a, b], [0.5, 0.5], (50.0, 50.0, 50.0))
+    # total length 8: x has 3, z has 5
+    np.testing.assert_allclose(segment_orientation_tensor(s), np.diag([3 / 8, 0, 5 / 8]), atol=1e-14)
+    est = estimate(s, full=True)
+    ch = np.array([unit([3, 0, 1.0]), [0, 0, 1.0]])
+    np.testing.assert_allclose(est["orientation_tensor"], orientation_tensor(ch), atol=1e-14)
+
+
+def brute_overlaps(s, softshell, related_path):
+    out = []
+    for i, j in itertools.combinations(range(s.n_balls), 2):
+        if s.fiber_id[i] == s.fiber_id[j] and abs(i - j) <= related_path:
+            continue
+        d = s.x[i] - s.x[j]
+        d -= s.box * np.round(d / s.box)
+        ov = softshell * (s.r[i] + s.r[j]) - math.sqrt(d @ d)
+        if ov > 0:
+            out.append(((i, j), ov))
+    return out
+
+
+@pytest.mark.parametrize("softshell, related_path", [(1.0, 5), (0.8, 2), (1.2, 0)])
+def test_overlap_stats_vs_brute_force(softshell, related_path):
+    rng = np.random.default_rng(11)
+    box = (15.0, 12.0, 18.0)
+    chains = []
+    for _ in range(12):
+        st = rng.standard_normal((7, 3))
+        st = 0.6 * st / np.linalg.norm(st, axis=1, keepdims=True)
+        chains.append(rng.uniform(-15, 30, 3) + np.vstack([np.zeros(3), np.cumsum(st, axis=0)]))
+    radii = [rng.uniform(0.7, 1.2, size=8) for _ in range(12)]
+    s = build(chains, radii, box)
+    ref = brute_overlaps(s, softshell, related_path)
+    assert len(ref) > 5
+    mo, cnt = overlap_stats(s, softshell, related_path)
+    assert cnt == len(ref)
+    assert mo == pytest.approx(max(o for _, o in ref), rel=1e-12)
+    pairs, ovs = overlap_pairs(s, softshell, related_path)
+    got = {tuple(p): o for p, o in zip(pairs.tolist(), ovs.tolist())}
+    assert set(got) == {p for p, _ in ref}
+    for p, o in ref:
+        assert got[p] == pytest.approx(o, rel=1e-12)
+
+
+def test_aspect_ratio_formula_mixed_radii():
+    a = straight([0, 0, 0], [1, 0, 0], 10, 1.0)  # l = 10, r = 2: (4 + 10) / 4
+    b = straight([0, 20, 0], [0, 1, 0], 6, 0.5)  # l = 3, r = 1: (2 + 3) / 2
+    s = build([a, b], [2.0, 1.0], (60.0, 60.0, 60.0))
+    assert aspect_ratio(s) == pytest.approx(0.5 * (14 / 4 + 5 / 2), rel=1e-12)
+    v = math.pi * 4 * 10 + 4 / 3 * math.pi * 8 + math.pi * 1 * 3 + 4 / 3 * math.pi
+    assert analytic_volume_fraction(s) == pytest.approx(v / 60.0**3, rel=1e-12)
+
+
+def test_estimate_keys_and_empty_system():
+    s = build([straight([1, 1, 1], [0, 0, 1], 4, 0.5)], [1.0], (10.0, 10.0, 10.0))
+    est = estimate(s, full=True)
+    for k in ("volume_fraction", "length", "radius", "kappa1", "kappa2", "beta", "volume_fraction_analytic",
+              "aspect_ratio", "max_overlap", "overlap_pairs", "orientation_tensor", "segment_orientation_tensor"):
+        assert k in est
+    empty = FiberSystem(x=np.zeros((0, 3)), r=np.zeros(0), mu=np.zeros((0, 3)), offsets=np.zeros(1, dtype=np.int64),
+                        box=np.full(3, 10.0), mu0=np.zeros((0, 3)), d_orig=np.zeros(0), a_orig=np.zeros(0))
+    e = estimate(empty, full=True)
+    assert e["volume_fraction"] == 0.0 and e["volume_fraction_analytic"] == 0.0
+    assert e["max_overlap"] == 0.0 and e["overlap_pairs"] == 0

@@ -160,7 +160,7 @@ SCHEMA: tuple[Field, ...] = (
           "Record the estimators every this many steps (force strengths are recorded every step); 0 = only at the start and end.",
           lo=0, hi=100_000_000),
     Field("estimators.voxel_size", "float", 0.0,
-          "Voxel side for the measured volume fraction; 0 picks the smallest radius / 5.",
+          "Voxel side for the measured volume fraction; 0 picks the smallest radius / 5 (at most 256^3 voxels).",
           unit="length", lo=0.0, hi=1e9),
 )
 

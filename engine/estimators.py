@@ -175,9 +175,21 @@ def analytic_volume_fraction(system: FiberSystem) -> float:
     return float(v.sum() / np.prod(system.box))
 
 
+MAX_DEFAULT_VOXELS = 2**24
+
+
 def default_voxel_size(system: FiberSystem) -> float:
-    """Voxel side used when none is configured: the smallest radius / 5."""
-    return float(system.r.min()) / 5.0 if system.n_balls else 1.0
+    """Voxel side used when none is configured: the smallest radius / 5.
+
+    Coarsened where needed so that the image has at most 2^24 (256^3) voxels:
+    a large window with thin fibers would otherwise make every estimator
+    record cost seconds to minutes. Configure ``estimators.voxel_size`` for
+    a finer measurement.
+    """
+    if not system.n_balls:
+        return 1.0
+    h = float(system.r.min()) / 5.0
+    return max(h, float(np.prod(system.box) / MAX_DEFAULT_VOXELS) ** (1.0 / 3.0))
 
 
 def voxel_volume_fraction(system: FiberSystem, voxel_size: float | None = None) -> float:

@@ -1,0 +1,123 @@
+"""``fiberstudio export STATE.npz``: centre lines, tube surfaces and periodic voxel images of a state."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from engine.errors import ConfigError, StateError
+
+HELP = "export centre lines (VTP), tube surfaces (STL, PLY) and voxel images (TIFF, VTI, RAW)"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``export`` subcommand."""
+    p = subparsers.add_parser("export", help=HELP, description=HELP + ".")
+    p.add_argument("state", metavar="STATE.npz", help="state file (.npz)")
+    g = p.add_argument_group("outputs (any of)")
+    g.add_argument("--vtp", metavar="F", help="centre lines with all point arrays (VTK XML PolyData)")
+    g.add_argument("--stl", metavar="F", help="closed tube surfaces, binary STL")
+    g.add_argument("--ply", metavar="F", help="closed tube surfaces with fiber colours, binary PLY")
+    g.add_argument("--tiff", metavar="F", help="3D voxel image, ImageJ hyperstack TIFF with the voxel size")
+    g.add_argument("--vti", metavar="F", help="3D voxel image, VTK XML ImageData with its spacing")
+    g.add_argument("--raw", metavar="F", help="raw voxels (C order, little endian) plus F.json header")
+    o = p.add_argument_group("options")
+    o.add_argument("--wrapped", action="store_true",
+                   help="cut the chains at the window faces and shift them inside (VTP, STL, PLY)")
+    o.add_argument("--sides", default="12", metavar="N", help="sides of the tubes (default 12)")
+    o.add_argument("--voxel-size", metavar="h",
+                   help="voxel edge (count per axis = round(box / h)); default: smallest radius / 5, "
+                   "at most 256^3 voxels (the estimator's grid)")
+    o.add_argument("--shape", nargs=3, metavar=("NX", "NY", "NZ"), help="voxel counts per axis")
+    o.add_argument("--labels", action="store_true",
+                   help="voxel value = fiber id + 1 (uint16/uint32, 0 matrix) instead of binary")
+    o.add_argument("--unit", default="um", help="length unit written into TIFF/RAW metadata (default um)")
+    p.set_defaults(func=run)
+
+
+def _voxel_size(value: str | None) -> float | None:
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except ValueError:
+        raise ConfigError("voxel_size", value, "must be a number > 0") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ConfigError("voxel_size", value, "must be a finite number > 0")
+    return v
+
+
+def _shape(values: list[str] | None) -> tuple[int, int, int] | None:
+    if values is None:
+        return None
+    try:
+        n = tuple(int(v) for v in values)
+    except ValueError:
+        raise ConfigError("shape", " ".join(values), "must be 3 positive integers NX NY NZ") from None
+    if any(v <= 0 for v in n):
+        raise ConfigError("shape", " ".join(values), "must be 3 positive integers NX NY NZ")
+    return n[0], n[1], n[2]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate every option first, then write each requested file; returns 0."""
+    from engine.estimators import default_voxel_size
+    from engine.state import load_state
+    from engine.voxel import grid_shape
+    from fiberstudio import export as ex
+    from fiberstudio.scene import state_values
+
+    voxel_outputs = {fmt: getattr(args, fmt) for fmt in ex.VOXEL_FORMATS if getattr(args, fmt)}
+    tube_outputs = {fmt: getattr(args, fmt) for fmt in ex.TUBE_FORMATS if getattr(args, fmt)}
+    if not (voxel_outputs or tube_outputs or args.vtp):
+        raise ConfigError("output", None, "give at least one of --vtp, --stl, --ply, --tiff, --vti, --raw")
+    try:
+        sides = int(args.sides)
+    except ValueError:
+        sides = -1
+    if sides < 3:
+        raise ConfigError("sides", args.sides, "must be an integer >= 3")
+    voxel_size = _voxel_size(args.voxel_size)
+    shape = _shape(args.shape)
+    system, _meta, arrays = load_state(args.state)
+    if voxel_outputs:
+        if voxel_size is not None and shape is not None:
+            raise ConfigError("voxel_size", args.voxel_size, "give --voxel-size or --shape, not both")
+        if voxel_size is None and shape is None:
+            voxel_size = default_voxel_size(system)
+        grid_shape(system.box, voxel_size=voxel_size, shape=shape)  # ConfigError before any work
+    for target in [args.vtp, *tube_outputs.values(), *voxel_outputs.values()]:
+        if target:
+            ex._target(target)
+    mode = "wrapped" if args.wrapped else "unwrapped"
+    if args.vtp:
+        ex.export_vtp(system, args.vtp, mode=mode, **state_values(system, arrays))
+        print(f"wrote {args.vtp} (centre lines, {mode})")
+    for fmt, path in tube_outputs.items():
+        ex.export_tubes(system, path, fmt, wrapped=args.wrapped, n_sides=sides)
+        print(f"wrote {path} (tubes, {mode})")
+    for fmt, path in voxel_outputs.items():
+        info = ex.export_voxels(system, path, fmt, voxel_size=voxel_size, shape=shape, labels=args.labels,
+                                unit=args.unit)
+        nx, ny, nz = info["shape_xyz"]
+        print(f"wrote {path} ({nx}x{ny}x{nz} {info['dtype']}, spacing "
+              + " ".join(f"{h:.6g}" for h in info["spacing_xyz"])
+              + f", volume fraction {info['volume_fraction']:.4f})")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m fiberstudio.commands.export``), mapping bad input to exit code 2."""
+    parser = argparse.ArgumentParser(prog="fiberstudio")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["export", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except (ConfigError, StateError) as e:
+        print(f"error: {e.key}: {e.reason}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,343 @@
+"""Exports of a fiber system: centre lines (VTP), tube surfaces (STL, PLY) and periodic voxel images.
+
+Every file is written atomically: to a temporary file next to the target, then renamed over it with
+``os.replace``, so a reader never sees a half-written file. Bad options raise
+``engine.errors.ConfigError(key, value, reason)``; a target that cannot be written (missing directory, no
+permission, a directory in its place) raises ``ConfigError`` whose key is the output path.
+
+Voxel images
+    The periodic grid of `engine.voxel` (``box / n`` spacing, voxel ``(iz, iy, ix)`` centred at
+    ``((ix + 1/2) hx, (iy + 1/2) hy, (iz + 1/2) hz)``). Binary images are uint8 (1 fiber, 0 matrix); label
+    images hold the fiber id + 1 (0 matrix), uint16 when there are fewer than 65535 fibers, else uint32.
+
+    * TIFF: a ZYX stack with ImageJ hyperstack metadata (``spacing`` = hz, ``unit``, ``axes``, display range
+      ``min``/``max``) and the XResolution/YResolution tags ``1/hx``, ``1/hy`` pixels per unit, so Fiji shows
+      the calibration.
+      ImageJ stacks cannot hold uint32; a uint32 label image is written as a plain (tifffile "shaped") TIFF
+      with the same resolution tags and a JSON description holding spacing and unit (Fiji opens it through
+      Bio-Formats).
+    * VTI: ``vtkImageData`` with dimensions ``(nx, ny, nz)``, spacing ``(hx, hy, hz)`` and origin at the
+      first voxel centre ``(hx/2, hy/2, hz/2)``; one point array (``labels`` or ``fiber``).
+    * RAW: the voxels in C order (x fastest, then y, then z), little endian, plus ``F + ".json"`` with
+      ``shape`` ([nz, ny, nx], with ``axes`` "ZYX"), ``dtype``, ``order``, ``byte_order``, ``spacing``
+      ([hz, hy, hx]), and the same in x, y, z order (``shape_xyz``, ``spacing_xyz``).
+
+Tube surfaces
+    Capped tubes (``n_sides`` sides) around the centre lines, merged (``vtkStaticCleanPolyData``) and triangulated,
+    so every tube is a closed surface. With ``wrapped=True`` the centre lines are cut at the window faces and
+    shifted inside (see `fiberstudio.scene`); each piece is a closed tube, and the mesh tiles periodically.
+    The centre lines lie in the window; the surface reaches at most one tube radius beyond it (every tube
+    vertex lies at the local radius from a centre-line point, so within ``[-r_max, box + r_max]``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable
+from numbers import Real
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
+from vtkmodules.vtkFiltersCore import vtkStaticCleanPolyData, vtkTriangleFilter
+from vtkmodules.vtkIOGeometry import vtkSTLWriter
+from vtkmodules.vtkIOPLY import vtkPLYWriter
+from vtkmodules.vtkIOXML import vtkXMLImageDataWriter, vtkXMLPolyDataWriter
+
+from engine.errors import ConfigError
+from engine.system import FiberSystem
+from fiberstudio.scene import PALETTE, check_mode, polylines, tube_filter
+
+__all__ = ["TUBE_FORMATS", "VOXEL_FORMATS", "export_tubes", "export_voxels", "export_vtp", "tube_mesh",
+           "voxel_image"]
+
+TUBE_FORMATS = ("stl", "ply")
+_EMPTY = {
+    "stl": b"fiberstudio: no tubes".ljust(80, b" ") + (0).to_bytes(4, "little"),
+    "ply": b"ply\nformat binary_little_endian 1.0\ncomment fiberstudio: no tubes\nelement vertex 0\n"
+           b"property float x\nproperty float y\nproperty float z\nelement face 0\n"
+           b"property list uchar int vertex_indices\nend_header\n",
+}
+VOXEL_FORMATS = ("tiff", "vti", "raw")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# atomic writing
+
+
+def _target(path: str | os.PathLike[str]) -> Path:
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise ConfigError(str(path), str(path), f"cannot write: directory {str(parent)!r} does not exist")
+    if not parent.is_dir():
+        raise ConfigError(str(path), str(path), f"cannot write: {str(parent)!r} is not a directory")
+    if p.is_dir():
+        raise ConfigError(str(path), str(path), "cannot write: is a directory")
+    return p
+
+
+def _atomic(path: str | os.PathLike[str], write: Callable[[str], None], suffix: str | None = None) -> Path:
+    """Call ``write(tmp)`` for a temporary name next to ``path``, then rename it to ``path``.
+
+    The temporary name ends with ``suffix`` (default: the target's own suffix), since some writers
+    (``vtkPLYWriter``) append their extension to any other name.
+    """
+    p = _target(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp{p.suffix if suffix is None else suffix}")
+    try:
+        write(str(tmp))
+        if not tmp.exists():
+            raise OSError(f"the writer produced no file {str(tmp)!r}")
+        os.replace(tmp, p)
+    except OSError as e:
+        raise ConfigError(str(path), str(path), f"cannot write ({e.strerror or e})") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return p
+
+
+def _vtk_write(writer: Any, data: Any) -> Callable[[str], None]:
+    def write(name: str) -> None:
+        writer.SetFileName(name)
+        writer.SetInputData(data)
+        ok = writer.Write()  # 1 on success (None for the image writers, which report by error code)
+        if ok not in (1, None) or writer.GetErrorCode() != 0:
+            raise OSError(f"{writer.GetClassName()} failed (error code {writer.GetErrorCode()})")
+
+    return write
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# centre lines and tubes
+
+
+def export_vtp(system: FiberSystem, path: str | os.PathLike[str], *, mode: str = "unwrapped",
+               overlap: np.ndarray | None = None, force: np.ndarray | None = None) -> Path:
+    """Write the centre lines with all point arrays as a VTK XML PolyData file.
+
+    Parameters
+    ----------
+    system : FiberSystem
+    path : str or Path
+        Target ``.vtp`` file.
+    mode : {"unwrapped", "wrapped"}
+        Continuous chains, or chains cut at the window faces and shifted inside.
+    overlap, force : ndarray, optional
+        Per-ball values (see `fiberstudio.scene.polylines`); the overlap is computed when omitted.
+
+    Returns
+    -------
+    Path
+    """
+    check_mode(mode)
+    lines = polylines(system, mode, overlap=overlap, force=force)
+    w = vtkXMLPolyDataWriter()
+    w.SetDataModeToAppended()
+    w.SetCompressorTypeToZLib()
+    return _atomic(path, _vtk_write(w, lines))
+
+
+def tube_mesh(system: FiberSystem, *, wrapped: bool = False, n_sides: int = 12) -> vtkPolyData:
+    """Closed, triangulated tube surfaces of all chains (points merged), with ``fiber_id`` and ``fiber_rgb``.
+
+    Parameters
+    ----------
+    system : FiberSystem
+    wrapped : bool, default False
+        Cut the chains at the window faces and shift the pieces inside (periodic tiling).
+    n_sides : int, default 12
+        Sides of each tube (>= 3).
+    """
+    if isinstance(n_sides, bool) or not isinstance(n_sides, int) or n_sides < 3:
+        raise ConfigError("n_sides", n_sides, "must be an integer >= 3")
+    lines = polylines(system, "wrapped" if wrapped else "unwrapped", overlap=np.zeros(system.n_balls))
+    for name in list(lines.point_data.keys()):
+        if name not in ("fiber_id", "radius"):
+            lines.point_data.remove(name)
+    fid = vtk_to_numpy(lines.GetPointData().GetArray("fiber_id"))
+    rgb = numpy_to_vtk(np.ascontiguousarray(PALETTE[fid % len(PALETTE)]), deep=True)
+    rgb.SetName("fiber_rgb")
+    lines.GetPointData().AddArray(rgb)
+    tube = tube_filter(lines, n_sides)
+    clean = vtkStaticCleanPolyData()  # merges the cap points with the end rings (exactly coincident)
+    clean.SetInputConnection(tube.GetOutputPort())
+    clean.SetTolerance(0.0)
+    tri = vtkTriangleFilter()
+    tri.SetInputConnection(clean.GetOutputPort())
+    tri.PassLinesOff()
+    tri.PassVertsOff()
+    tri.Update()
+    out = vtkPolyData()
+    out.ShallowCopy(tri.GetOutput())
+    return out
+
+
+def export_tubes(system: FiberSystem, path: str | os.PathLike[str], fmt: str = "stl", *, wrapped: bool = False,
+                 n_sides: int = 12) -> Path:
+    """Write closed tube surfaces as binary STL or PLY (PLY with per-vertex fiber colours).
+
+    Parameters
+    ----------
+    system : FiberSystem
+    path : str or Path
+    fmt : {"stl", "ply"}
+    wrapped : bool, default False
+        Cut at the window faces and shift inside, so the mesh tiles periodically.
+    n_sides : int, default 12
+
+    Returns
+    -------
+    Path
+    """
+    if fmt not in TUBE_FORMATS:
+        raise ConfigError("format", fmt, "unknown surface format; one of " + ", ".join(TUBE_FORMATS))
+    _target(path)
+    mesh = tube_mesh(system, wrapped=wrapped, n_sides=n_sides)
+    if mesh.GetNumberOfPolys() == 0:  # no chain of 2+ balls: a valid empty file (the VTK writers refuse)
+        return _atomic(path, lambda name: Path(name).write_bytes(_EMPTY[fmt]))
+    if fmt == "stl":
+        w = vtkSTLWriter()
+        w.SetFileTypeToBinary()
+    else:
+        w = vtkPLYWriter()
+        w.SetFileTypeToBinary()
+        w.SetArrayName("fiber_rgb")
+        w.SetColorModeToDefault()
+    return _atomic(path, _vtk_write(w, mesh), suffix="." + fmt)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# voxel images
+
+
+def _check_voxel_options(voxel_size: Any, shape: Any) -> tuple[float | None, tuple[int, int, int] | None]:
+    if voxel_size is not None:
+        if isinstance(voxel_size, bool) or not isinstance(voxel_size, Real):
+            raise ConfigError("voxel_size", voxel_size, "must be a number > 0")
+        if not math.isfinite(float(voxel_size)) or float(voxel_size) <= 0.0:
+            raise ConfigError("voxel_size", voxel_size, "must be a finite number > 0")
+    if shape is not None:
+        try:
+            items = [int(s) for s in shape]
+            ok = len(items) == 3 and all(int(s) == s for s in shape)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or any(s <= 0 for s in items):
+            raise ConfigError("shape", shape, "must be 3 positive integers (nx, ny, nz)")
+        shape = (items[0], items[1], items[2])
+    if voxel_size is not None and shape is not None:
+        raise ConfigError("voxel_size", voxel_size, "give voxel_size or shape, not both")
+    return (None if voxel_size is None else float(voxel_size)), shape
+
+
+def voxel_image(system: FiberSystem, *, voxel_size: float | None = None, shape: Any = None,
+                labels: bool = False) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """The periodic voxel image (ZYX) of a system and its spacing ``(hx, hy, hz)``.
+
+    At most one of ``voxel_size`` and ``shape`` (``(nx, ny, nz)``); with neither, the voxel size is
+    `engine.estimators.default_voxel_size` (the smallest radius / 5, coarsened to at most 256^3 voxels), the
+    grid of the volume-fraction estimator. With ``labels`` the voxels hold the fiber id + 1 (0 matrix), else
+    1 fiber / 0 matrix.
+    """
+    from engine.voxel import grid_shape, voxelize
+
+    voxel_size, shape = _check_voxel_options(voxel_size, shape)
+    if voxel_size is None and shape is None:
+        from engine.estimators import default_voxel_size
+
+        voxel_size = default_voxel_size(system)
+    _n, h = grid_shape(system.box, voxel_size=voxel_size, shape=shape)
+    img = voxelize(system.x, system.r, system.box, voxel_size=voxel_size, shape=shape,
+                   labels=system.fiber_id if labels else None)
+    return img, h
+
+
+def _write_tiff(img: np.ndarray, h: tuple[float, float, float], unit: str) -> Callable[[str], None]:
+    import tifffile
+
+    hx, hy, hz = h
+
+    def write(name: str) -> None:
+        if img.dtype in (np.uint8, np.uint16):
+            top = max(int(img.max()), 1) if img.size else 1  # display range, so a 0/1 image is not all black
+            tifffile.imwrite(name, img, imagej=True, resolution=(1.0 / hx, 1.0 / hy),
+                             metadata={"spacing": hz, "unit": unit, "axes": "ZYX", "min": 0.0, "max": float(top)})
+        else:
+            tifffile.imwrite(name, img, resolution=(1.0 / hx, 1.0 / hy), resolutionunit="NONE",
+                             metadata={"spacing": hz, "spacing_xyz": [hx, hy, hz], "unit": unit, "axes": "ZYX"})
+
+    return write
+
+
+def _image_data(img: np.ndarray, h: tuple[float, float, float], name: str) -> vtkImageData:
+    nz, ny, nx = img.shape
+    im = vtkImageData()
+    im.SetDimensions(nx, ny, nz)
+    im.SetSpacing(*h)
+    im.SetOrigin(0.5 * h[0], 0.5 * h[1], 0.5 * h[2])
+    arr = numpy_to_vtk(np.ascontiguousarray(img).ravel(order="C"), deep=False)
+    arr.SetName(name)
+    im.GetPointData().SetScalars(arr)  # shares the buffer of img: keep img alive while im is used
+    return im
+
+
+def export_voxels(system: FiberSystem, path: str | os.PathLike[str], fmt: str = "tiff", *,
+                  voxel_size: float | None = None, shape: Any = None, labels: bool = False,
+                  unit: str = "um") -> dict[str, Any]:
+    """Write the periodic voxel image of a system as TIFF, VTI or RAW (+ JSON header).
+
+    Parameters
+    ----------
+    system : FiberSystem
+    path : str or Path
+    fmt : {"tiff", "vti", "raw"}
+    voxel_size : float, optional
+        Target voxel edge (> 0); the count per axis is ``round(box / voxel_size)``.
+    shape : (nx, ny, nz), optional
+        Voxel counts; at most one of ``voxel_size`` and ``shape``. With neither the voxel size is
+        `engine.estimators.default_voxel_size` (the smallest radius / 5, at most 256^3 voxels).
+    labels : bool, default False
+        Fiber id + 1 per voxel (uint16/uint32, 0 matrix) instead of binary uint8.
+    unit : str, default "um"
+        Length unit written into the TIFF/RAW metadata (the model's lengths are taken in this unit).
+
+    Returns
+    -------
+    dict
+        ``path``, ``shape_xyz``, ``spacing_xyz``, ``dtype`` and ``volume_fraction`` (fraction of non-zero
+        voxels).
+    """
+    if fmt not in VOXEL_FORMATS:
+        raise ConfigError("format", fmt, "unknown voxel format; one of " + ", ".join(VOXEL_FORMATS))
+    if not isinstance(unit, str) or not unit or any(c in unit for c in "\n\r\x00"):
+        raise ConfigError("unit", unit, "must be a non-empty one-line string")
+    _check_voxel_options(voxel_size, shape)
+    _target(path)
+    img, h = voxel_image(system, voxel_size=voxel_size, shape=shape, labels=labels)
+    nz, ny, nx = img.shape
+    if fmt == "tiff":
+        p = _atomic(path, _write_tiff(img, h, unit))
+    elif fmt == "vti":
+        w = vtkXMLImageDataWriter()
+        w.SetDataModeToAppended()
+        w.SetCompressorTypeToZLib()
+        p = _atomic(path, _vtk_write(w, _image_data(img, h, "labels" if labels else "fiber")))
+    else:
+        le = img.astype(img.dtype.newbyteorder("<"), copy=False)
+        header = {
+            "shape": [nz, ny, nx], "axes": "ZYX", "dtype": img.dtype.name, "order": "C",
+            "byte_order": "little", "spacing": [h[2], h[1], h[0]],
+            "shape_xyz": [nx, ny, nz], "spacing_xyz": list(h), "origin_xyz": [0.5 * v for v in h],
+            "unit": unit, "periodic": True,
+            "values": "fiber id + 1, 0 = matrix" if labels else "1 = fiber, 0 = matrix",
+        }
+        p = _atomic(path, lambda name: le.tofile(name))
+        _atomic(str(path) + ".json", lambda name: Path(name).write_text(json.dumps(header, indent=2) + "\n"))
+    return {"path": p, "shape_xyz": (nx, ny, nz), "spacing_xyz": h, "dtype": img.dtype.name,
+            "volume_fraction": float(np.count_nonzero(img)) / img.size}

@@ -1,0 +1,173 @@
+"""Off-screen rendering of a fiber system to PNG (no display needed, no Qt).
+
+The scene (`fiberstudio.scene.Scene`) is drawn in an off-screen pyvista plotter (VTK picks EGL or OSMesa
+when there is no X display) on a white background with the window outline, lit by one headlight, and the
+frame is written as an 8-bit RGB PNG of exactly the requested size. The camera looks at the window plus
+everything displayed: ``iso`` from the (+x, +y, +z) octant with z up, ``x``/``y``/``z`` along the axis
+(from +x, -y and +z).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyvista as pv
+from vtkmodules.util.numpy_support import numpy_to_vtk
+from vtkmodules.vtkCommonDataModel import vtkImageData
+from vtkmodules.vtkIOImage import vtkPNGWriter
+
+from engine.errors import ConfigError
+from engine.system import FiberSystem
+from fiberstudio.export import _atomic, _target, _vtk_write
+from fiberstudio.scene import Scene, check_color_by, check_mode, state_values
+
+__all__ = ["VIEWS", "check_size", "check_view", "render_image", "render_state", "render_system"]
+
+#: view name -> (direction from the focal point to the camera, view up)
+VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "iso": ((1.0, 1.0, 1.0), (0.0, 0.0, 1.0)),
+    "x": ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    "y": ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0)),
+    "z": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+}
+
+MAX_SIZE = 16384
+#: above this many balls the renders use 8-sided tubes instead of 12
+AUTO_SIDES_BALLS = 25_000
+
+
+def check_view(view: str) -> str:
+    """Return ``view`` if known, else raise ``ConfigError("view", ...)``."""
+    if view not in VIEWS:
+        raise ConfigError("view", view, "unknown view; one of " + ", ".join(VIEWS))
+    return view
+
+
+def check_size(size: Any) -> tuple[int, int]:
+    """``(width, height)`` as two ints in ``[1, 16384]``, else ``ConfigError("size", ...)``."""
+    try:
+        w, h = size
+        ok = all(not isinstance(v, bool) and int(v) == v for v in (w, h))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not (1 <= int(w) <= MAX_SIZE and 1 <= int(h) <= MAX_SIZE):
+        raise ConfigError("size", size, f"must be two integers W H in [1, {MAX_SIZE}]")
+    return int(w), int(h)
+
+
+def setup_camera(plotter: Any, scene: Scene, view: str = "iso", parallel: bool = False) -> None:
+    """Point the plotter's camera at the scene from a named view and fit everything in."""
+    direction, up = VIEWS[check_view(view)]
+    b = np.array(scene.bounds(), dtype=np.float64)
+    centre = 0.5 * (b[0::2] + b[1::2])
+    d = np.asarray(direction, dtype=np.float64)
+    cam = plotter.camera
+    cam.focal_point = tuple(centre)
+    cam.position = tuple(centre + d / np.linalg.norm(d) * float(np.linalg.norm(b[1::2] - b[0::2]) + 1.0))
+    cam.up = up
+    if parallel:
+        plotter.enable_parallel_projection()
+    plotter.renderer.ResetCamera(*b)
+    plotter.camera.Zoom(1.15)
+
+
+def render_image(system: FiberSystem, *, color_by: str = "fiber", mode: str = "unwrapped",
+                 size: tuple[int, int] = (1024, 768), view: str = "iso", balls: bool = False,
+                 overlap: np.ndarray | None = None, force: np.ndarray | None = None, parallel: bool = False,
+                 background: str = "white", n_sides: int | None = None) -> np.ndarray:
+    """Render off-screen and return the frame as an (height, width, 3) uint8 array (top row first).
+
+    Parameters are those of `render_system`.
+    """
+    check_color_by(color_by)
+    check_mode(mode)
+    check_view(view)
+    w, h = check_size(size)
+    if n_sides is None:
+        n_sides = 12 if system.n_balls <= AUTO_SIDES_BALLS else 8
+    scene = Scene(system, color_by=color_by, mode=mode, balls=balls, overlap=overlap, force=force, n_sides=n_sides)
+    plotter = pv.Plotter(off_screen=True, window_size=(w, h), lighting="none")
+    try:
+        plotter.add_light(pv.Light(light_type="headlight", intensity=1.0))
+        plotter.set_background(background)
+        scene.add_to(plotter)
+        setup_camera(plotter, scene, view, parallel)
+        img = plotter.screenshot(return_img=True)
+    finally:
+        plotter.close()
+    img = np.ascontiguousarray(np.asarray(img)[..., :3], dtype=np.uint8)
+    if img.shape[:2] != (h, w):  # a HiDPI or clamped off-screen buffer: refuse rather than write a wrong size
+        raise RuntimeError(f"off-screen frame is {img.shape[1]}x{img.shape[0]}, asked {w}x{h}")
+    return img
+
+
+def write_png(img: np.ndarray, path: str | os.PathLike[str]) -> Path:
+    """Write an (h, w, 3) uint8 image (top row first) as PNG, atomically."""
+    h, w = img.shape[:2]
+    data = vtkImageData()
+    data.SetDimensions(w, h, 1)
+    flat = np.ascontiguousarray(img[::-1]).reshape(-1, img.shape[2])
+    arr = numpy_to_vtk(flat, deep=True)
+    arr.SetName("rgb")
+    data.GetPointData().SetScalars(arr)
+    return _atomic(path, _vtk_write(vtkPNGWriter(), data))
+
+
+def render_system(system: FiberSystem, path: str | os.PathLike[str], *, color_by: str = "fiber",
+                  mode: str = "unwrapped", size: tuple[int, int] = (1024, 768), view: str = "iso",
+                  balls: bool = False, overlap: np.ndarray | None = None, force: np.ndarray | None = None,
+                  parallel: bool = False, background: str = "white", n_sides: int | None = None) -> Path:
+    """Render a system off-screen to a PNG file.
+
+    Parameters
+    ----------
+    system : FiberSystem
+    path : str or Path
+        Target PNG (written atomically).
+    color_by : str, default "fiber"
+        One of `fiberstudio.scene.COLOR_MODES`.
+    mode : {"unwrapped", "wrapped"}
+    size : (int, int), default (1024, 768)
+        Width and height in pixels.
+    view : {"iso", "x", "y", "z"}
+    balls : bool, default False
+        Draw the balls (sphere splats) instead of tubes.
+    overlap, force : ndarray, optional
+        Per-ball values for the ``overlap``/``force`` colour modes.
+    parallel : bool, default False
+        Parallel projection instead of perspective.
+    background : str, default "white"
+    n_sides : int, optional
+        Sides of the tubes; by default 12, or 8 above `AUTO_SIDES_BALLS` balls (indistinguishable at that
+        scale, a third less geometry for the software rasteriser).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ConfigError
+        Bad option (keys ``color_by``, ``mode``, ``view``, ``size``) or unwritable target (key = the path).
+    """
+    _target(path)
+    img = render_image(system, color_by=color_by, mode=mode, size=size, view=view, balls=balls,
+                       overlap=overlap, force=force, parallel=parallel, background=background, n_sides=n_sides)
+    return write_png(img, path)
+
+
+def render_state(state_path: str | os.PathLike[str], png_path: str | os.PathLike[str], **kw: Any) -> Path:
+    """Load a state file (`engine.state.load_state`) and render it with `render_system`.
+
+    Per-ball ``overlap``/``force`` arrays stored in the state are used unless given in ``kw``.
+    """
+    from engine.state import load_state
+
+    system, _meta, arrays = load_state(state_path)
+    for k, v in state_values(system, arrays).items():
+        if kw.get(k) is None:
+            kw[k] = v
+    return render_system(system, png_path, **kw)

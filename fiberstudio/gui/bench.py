@@ -1,0 +1,75 @@
+"""Frame rate of the live view while packing: ``python -m fiberstudio.gui.bench [--balls N] [--seconds T]``.
+
+Needs a display (``xvfb-run -a python -m fiberstudio.gui.bench`` for software OpenGL). Opens the window
+with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Table I's density, runs the
+packing for T seconds and prints the view's frames per second, the packing's steps per second, the
+longest stall of a 10 ms GUI-thread heartbeat, and whether the live view fell back to the centre-line
+preview (it does when the frames come slower than 20 per second).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m fiberstudio.gui.bench")
+    ap.add_argument("--balls", type=int, default=21000, help="about this many balls (default 21000)")
+    ap.add_argument("--seconds", type=float, default=6.0, help="measuring time while running (default 6)")
+    args = ap.parse_args(argv)
+
+    from PySide6 import QtCore
+
+    from fiberstudio.gui.app import make_app, open_window
+
+    app = make_app()
+    n_fibers = max(1, round(args.balls / 21))
+    side = 100.0 * (n_fibers / 100.0) ** (1.0 / 3.0)
+    win = open_window(preset_name="table1-beta1", generate=False)
+    win.panel.rows["fibers.count"].set_value(n_fibers)
+    win.panel.rows["window.size"].set_value(round(side, 3))
+
+    def wait(cond, timeout: float) -> bool:
+        t = time.perf_counter()
+        while not cond() and time.perf_counter() - t < timeout:
+            app.processEvents()
+            time.sleep(0.002)
+        return bool(cond())
+
+    wait(lambda: win.worker.ready, 120)
+    win.generate()
+    wait(lambda: win._snap is not None and win._snap.n_fibers == n_fibers and win.view.scene is not None, 120)
+    gaps = [0.0]
+    last = [time.perf_counter()]
+
+    def beat() -> None:
+        now = time.perf_counter()
+        gaps[0] = max(gaps[0], now - last[0])
+        last[0] = now
+
+    hb = QtCore.QTimer()
+    hb.timeout.connect(beat)
+    hb.start(10)
+    win.run()
+    wait(lambda: win._running and win._snap.running, 30)
+    wait(lambda: False, 1.0)  # settle (the live preview switches in here if frames are slow)
+    f0, s0, t0 = win.view.frame_count, win._snap.step, time.perf_counter()
+    gaps[0] = 0.0
+    wait(lambda: not win._running, args.seconds)
+    dt = time.perf_counter() - t0
+    out = {"balls": win._snap.n_balls, "fps": (win.view.frame_count - f0) / dt,
+           "steps_per_second": (win._snap.step - s0) / dt, "max_gui_gap_s": gaps[0],
+           "line_preview": bool(win.view.preview), "platform": app.platformName()}
+    win.pause()
+    wait(lambda: not win.worker.running, 10)
+    win.discard_on_close = True
+    win.close()
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,525 @@
+"""The packing worker: one thread that owns the engine while the window is open (no Qt in here).
+
+Every engine call that runs a numba kernel (random walk, packing steps, end step, estimators, voxel
+images, overlap) happens on this one thread, because the parallel kernels must not be entered from two
+threads at once. The GUI talks to it through
+
+* :meth:`PackWorker.submit` - a command queue (``generate``, ``load``, ``reset``, ``run``, ``end_step``,
+  ``set_params``, ``set_config``, ``call``, ...), handled in order;
+* :meth:`PackWorker.pause` - a flag checked between any two packing steps, so a pause takes effect
+  within one step;
+* :meth:`PackWorker.latest` - the newest :class:`Snapshot` (a copy of the centres, radii, per-ball overlap
+  and force, the last step record, ...), replaced every ``chunk_seconds`` of stepping (or after every step
+  if steps are slower); the GUI copies it into the scene at its own frame rate;
+* :attr:`PackWorker.events` - a queue of :class:`Event` s (``ready``, ``generated``, ``run_started``,
+  ``run_stopped``, ``finished``, ``done``, ``error``) that the GUI drains on a timer.
+
+The GUI may read ``snapshot.packer.history`` (lists that only grow while a run goes on) up to the lengths
+stored in the snapshot; it never calls a packer method.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Event", "PackWorker", "Snapshot"]
+
+NICE = 10  # extra niceness of the worker thread (Linux)
+
+
+@dataclass
+class Snapshot:
+    """What the GUI needs to draw one frame and fill the status bar; every array is a private copy."""
+
+    seq: int
+    gen: int  # increases with every new system (generate, load, reset)
+    packer: Any
+    step: int
+    x: np.ndarray
+    r: np.ndarray
+    overlap: np.ndarray
+    force: np.ndarray
+    overlap_valid: bool
+    status: str
+    running: bool
+    total: float
+    repulsion: float
+    recover: float
+    max_overlap: float
+    stop_limit: float
+    volume_fraction: float
+    steps_per_second: float
+    n_hist: int
+    n_rec: int
+    end_step_done: bool
+    n_fibers: int
+    n_balls: int
+
+
+@dataclass
+class Event:
+    kind: str
+    data: dict = field(default_factory=dict)
+
+
+class _Quit(Exception):
+    pass
+
+
+def warm_up() -> None:
+    """Compile (or load from the numba cache) every kernel on a tiny system."""
+    from engine.config import Config
+    from engine.packer import Packer
+    from engine.randomwalk import random_walk
+
+    cfg = Config({"seed": 3, "window": {"size": 40.0}, "fibers": {"count": 4, "length": 10.0, "radius": 2.0},
+                  "estimators": {"every": 1}})
+    pk = Packer(random_walk(cfg), cfg)
+    pk.step(2)
+    pk.overlap_now()
+    from fiberstudio.scene import per_ball_overlap
+
+    per_ball_overlap(pk.system)
+    pk.converged = True  # force the end-step path of finish() so it is compiled too
+    pk.finish()
+
+
+class PackWorker:
+    """The engine thread. Create it, :meth:`start` it, :meth:`shutdown` it (always) when done.
+
+    Parameters
+    ----------
+    chunk_seconds : float
+        Stepping time between two snapshots (the pause flag is checked after every step).
+    auto_finish : bool
+        Apply :meth:`engine.packer.Packer.finish` (acceptance test and end step) when a run converges.
+    threads : int, optional
+        numba threads of the packing (default: all cores but one, which stays with the GUI).
+    """
+
+    def __init__(self, chunk_seconds: float = 0.04, auto_finish: bool = True, threads: int | None = None) -> None:
+        self.chunk_seconds = float(chunk_seconds)
+        self.threads = threads
+        self.nice = NICE
+        self.auto_finish = bool(auto_finish)
+        self.events: queue.Queue[Event] = queue.Queue()
+        self._cmds: queue.Queue[tuple] = queue.Queue()
+        # pauses are counted: a run stops when a pause came after it was asked for (no lost pause, and a
+        # pause never cancels a Run clicked after it)
+        self._pauses = 0
+        self._run_pauses = 0
+        self._quit = threading.Event()
+        self._lock = threading.Lock()
+        self._snap: Snapshot | None = None
+        self._seq = 0
+        self._gen = 0
+        self.ready = False
+        self.packer = None  # touched by the worker thread only
+        self.want_overlap = False  # set by the GUI while it colours by overlap
+        self._force: np.ndarray | None = None
+        self._generated = None  # (FiberSystem copy, Config) of the last random walk, for Reset
+        self._target: int | None = None  # step count to run to while running; None when idle
+        self._run_kind = ""
+        self._rate: deque = deque(maxlen=64)
+        self._thread = threading.Thread(target=self._main, name="fiberstudio-packer", daemon=True)
+
+    # ------------------------------------------------------------------ GUI side
+    def start(self, warmup: bool = True) -> None:
+        if warmup:
+            self._cmds.put(("warmup",))
+        else:
+            self.ready = True
+        self._thread.start()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    @property
+    def running(self) -> bool:
+        return self._target is not None
+
+    def submit(self, name: str, *args: Any, **kw: Any) -> None:
+        """Queue a command; it runs on the worker thread after the ones before it."""
+        if name == "run":
+            kw = dict(kw, pauses=self._pauses)
+        self._cmds.put((name, *args, kw))
+
+    def pause(self) -> None:
+        """Stop a run (or Step N) after the current step."""
+        self._pauses += 1
+
+    def latest(self) -> Snapshot | None:
+        with self._lock:
+            return self._snap
+
+    def shutdown(self, timeout: float = 10.0) -> bool:
+        """Stop any run, end the thread and wait for it; True if it ended within ``timeout``."""
+        self._quit.set()
+        self._pauses += 1
+        self._cmds.put(("quit", {}))
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    # --------------------------------------------------------------- worker side
+    def _post(self, event_kind: str, /, **data: Any) -> None:
+        self.events.put(Event(event_kind, data))
+
+    def _main(self) -> None:
+        self._set_threads()
+        try:
+            while not self._quit.is_set():
+                if self._target is not None:
+                    try:
+                        cmd = self._cmds.get_nowait()
+                    except queue.Empty:
+                        cmd = None
+                    if cmd is not None:
+                        self._dispatch(cmd)
+                        continue
+                    if self._paused():
+                        self._stop_run("paused")
+                        continue
+                    self._chunk()
+                else:
+                    self._dispatch(self._cmds.get())
+        except _Quit:
+            pass
+        finally:
+            self._target = None
+
+    def _set_threads(self) -> None:
+        """Leave one core to the GUI thread (and a software OpenGL renderer): numba threads are per thread.
+
+        On Linux the worker thread also gets a lower scheduling priority (nice + ``NICE``), so that the GUI
+        thread, the renderer and the X server are served first and the packing takes every cycle they leave.
+        """
+        if self.nice and hasattr(os, "setpriority") and sys.platform.startswith("linux"):
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + self.nice))
+            except (OSError, AttributeError):
+                pass
+        try:
+            import numba
+
+            top = int(numba.config.NUMBA_NUM_THREADS)
+            n = self.threads if self.threads else max(1, top - 1)
+            numba.set_num_threads(max(1, min(top, n)))
+        except Exception:  # a tuning, never a failure
+            pass
+
+    def _dispatch(self, cmd: tuple) -> None:
+        name, *args = cmd
+        kw = args.pop() if args and isinstance(args[-1], dict) else {}
+        if name == "quit":
+            raise _Quit
+        handler = getattr(self, f"_cmd_{name}", None)
+        if handler is None:
+            self._post("error", title="Internal error", message=f"unknown worker command {name!r}")
+            return
+        try:
+            handler(*args, **kw)
+        except _Quit:
+            raise
+        except Exception as e:  # an error never kills the thread; the GUI shows it and goes on
+            self._post("error", title=kw.get("title") or _titles.get(name, "Error"), error=e,
+                       message=_message(e), trace=traceback.format_exc(), command=name, tag=kw.get("tag"))
+            if name in ("run",):
+                self._stop_run("error")
+
+    # commands --------------------------------------------------------------------
+    def _cmd_warmup(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            warm_up()
+        finally:
+            self.ready = True
+        self._post("ready", seconds=time.perf_counter() - t0)
+
+    def _new_packer(self, packer: Any, event_kind: str, /, **info: Any) -> None:
+        self._target = None
+        self.packer = packer
+        self._gen += 1
+        self._rate.clear()
+        self._publish(overlap_now=True)
+        self._post(event_kind, n_fibers=packer.system.n_fibers, n_balls=packer.system.n_balls,
+                   config=packer.config, gen=self._gen, step=packer.step_count,
+                   end_step_done=bool(packer.end_step_done), **info)
+
+    def _cmd_generate(self, cfg: Any) -> None:
+        from engine.packer import Packer
+        from engine.randomwalk import random_walk
+
+        self._interrupt()
+        t0 = time.perf_counter()
+        system = random_walk(cfg)
+        self._generated = (system.copy(), cfg.copy())
+        self._new_packer(Packer(system, cfg), "generated", seconds=time.perf_counter() - t0)
+
+    def _cmd_load(self, path: str) -> None:
+        from engine.packer import Packer
+
+        self._interrupt()
+        packer = Packer.load(str(path))
+        self._generated = None
+        self._new_packer(packer, "loaded", path=str(path))
+
+    def _cmd_reset(self) -> None:
+        from engine.packer import Packer
+        from engine.randomwalk import random_walk
+
+        self._interrupt()
+        if self.packer is None:
+            raise RuntimeError("nothing generated yet")
+        if self._generated is None:  # a loaded state: the random walk of its config is the generated state
+            cfg = self.packer.config.copy()
+            self._generated = (random_walk(cfg), cfg)
+        system, cfg = self._generated
+        # keep the packing parameters that are in effect now
+        cfg = cfg.with_values({f"packing.{k}": v for k, v in self.packer.params.items()})
+        cfg = cfg.with_values({"estimators.every": self.packer.config.estimators.every,
+                               "estimators.voxel_size": self.packer.config.estimators.voxel_size})
+        self._new_packer(Packer(system.copy(), cfg), "reset")
+
+    def _paused(self) -> bool:
+        return self._pauses > self._run_pauses
+
+    def _cmd_run(self, n: int | None = None, pauses: int = 0) -> None:
+        """Run until converged / ``packing.max_steps`` (n None) or for ``n`` more steps, in chunks."""
+        pk = self._need_packer()
+        if self._pauses > pauses:  # paused after this was asked for
+            if self._target is None:
+                self._post("run_stopped", reason="paused", status=pk.status, step=pk.step_count, kind="run")
+            return
+        if self._target is not None:  # already running: Step / Step N add to it, Run makes it unbounded
+            if n is None:
+                self._target, self._run_kind = -1, "run"
+                self._post("run_started", kind="run", step=pk.step_count)
+            elif self._target != -1:
+                self._target += max(1, int(n))
+            return
+        if pk.end_step_done:
+            raise RuntimeError("the end step has been applied; Reset or Generate to pack again")
+        self._run_pauses = pauses
+        if n is None:
+            limit = int(pk.config.packing.max_steps)
+            if pk.step_count >= limit:
+                raise RuntimeError(f"packing.max_steps = {limit} is reached (step {pk.step_count}); "
+                                   "raise it to pack on")
+            self._target = -1
+            self._run_kind = "run"
+        else:
+            self._target = pk.step_count + max(1, int(n))
+            self._run_kind = "steps"
+        if pk.status in ("not_converged", "overlap_too_large", "converged"):
+            pk.status = "running"
+        self._rate.clear()
+        self._rate.append((time.perf_counter(), pk.step_count))
+        self._publish()
+        self._post("run_started", kind=self._run_kind, step=pk.step_count)
+
+    def _cmd_end_step(self) -> None:
+        pk = self._need_packer()
+        self._interrupt()
+        if pk.end_step_done:
+            raise RuntimeError("the end step has already been applied")
+        if pk.converged:
+            status = pk.finish()
+        else:  # asked for explicitly on an unconverged packing: apply it, but never call that converged
+            pk.end_step()
+            status = pk.finish()
+        self._publish(overlap_now=True)
+        self._post("finished", status=status, step=pk.step_count, **self._finish_info(pk))
+
+    def _cmd_set_params(self, values: dict) -> None:
+        pk = self._need_packer()
+        pk.set_params(**values)
+        self._post("params_applied", values=dict(values), step=pk.step_count)
+
+    def _cmd_set_config(self, values: dict) -> None:
+        """Non-packing keys that act on the running packer (``estimators.*``)."""
+        pk = self._need_packer()
+        pk.config = pk.config.with_values(values)
+        self._post("params_applied", values=dict(values), step=pk.step_count)
+
+    def _cmd_call(self, fn: Callable[[Any], Any], tag: str = "", title: str = "") -> None:
+        """Run ``fn(packer)`` here (exports, reports, saving) and post its result as ``done``."""
+        result = fn(self.packer)
+        self._post("done", tag=tag, result=result)
+
+    def _cmd_refresh(self) -> None:
+        """Publish again (e.g. the GUI now wants the per-ball overlap)."""
+        self._publish()
+
+    def _cmd_sleep(self, seconds: float) -> None:  # for tests: occupy the worker
+        time.sleep(seconds)
+
+    # run loop -------------------------------------------------------------------
+    def _need_packer(self) -> Any:
+        if self.packer is None:
+            raise RuntimeError("nothing generated yet: press Generate first")
+        return self.packer
+
+    def _interrupt(self) -> None:
+        if self._target is not None:
+            self._stop_run("interrupted")
+
+    def _stop_run(self, reason: str) -> None:
+        pk = self.packer
+        self._target = None
+        self._publish()
+        self._post("run_stopped", reason=reason, status=pk.status if pk else "", step=pk.step_count if pk else 0,
+                   kind=self._run_kind)
+
+    def _chunk(self) -> None:
+        pk = self.packer
+        limit = int(pk.config.packing.max_steps) if self._target == -1 else int(self._target)
+        left = limit - pk.step_count
+        if left <= 0:
+            if self._target == -1:
+                pk.status = "not_converged"
+                self._stop_run("not_converged")
+            else:
+                self._stop_run("done")
+            return
+        # one step at a time until the chunk's time is up: the pause flag and the commands are looked at
+        # between any two steps, and a snapshot goes out every chunk_seconds however long a step takes
+        t0 = time.perf_counter()
+        rec = None
+        for _ in range(left):
+            x_before = np.array(pk.system.x, copy=True)
+            s1 = pk.step_count
+            r = pk.step(1)
+            if r is None or pk.step_count == s1:
+                break
+            rec, x_prev = r, x_before
+            if pk.converged or pk.status == "numerical_error":
+                break
+            if time.perf_counter() - t0 >= self.chunk_seconds or self._paused() or not self._cmds.empty():
+                break
+        if rec is not None:
+            self._force = np.linalg.norm(pk.system.x - x_prev, axis=1)
+            self._rate.append((time.perf_counter(), pk.step_count))
+        self._publish()
+        if pk.status == "numerical_error":
+            self._stop_run("numerical_error")
+        elif pk.converged:
+            self._target = None
+            if self.auto_finish:
+                status = pk.finish()
+                self._publish(overlap_now=True)
+                self._post("run_stopped", reason="converged", status=status, step=pk.step_count,
+                           kind=self._run_kind)
+                self._post("finished", status=status, step=pk.step_count, **self._finish_info(pk))
+            else:
+                self._stop_run("converged")
+        elif rec is None:
+            self._stop_run("stopped")
+        elif self._target == -1 and pk.step_count >= int(pk.config.packing.max_steps):
+            pk.status = "not_converged"
+            self._stop_run("not_converged")
+        elif self._target not in (None, -1) and pk.step_count >= self._target:
+            self._stop_run("done")
+
+    def _finish_info(self, pk: Any) -> dict:
+        last = pk.last
+        return {"max_overlap_limit": float(pk.config.packing.max_overlap) * float(pk.system.r.min())
+                if pk.system.n_balls else 0.0,
+                "total": last.total if last else math.nan, "stop_limit": pk.stop_limit(),
+                "end_step_done": pk.end_step_done}
+
+    def _steps_per_second(self) -> float:
+        """Steps per second over the last 2 s of the run."""
+        if len(self._rate) < 2:
+            return 0.0
+        now = time.perf_counter()
+        pts = [p for p in self._rate if now - p[0] <= 2.0]
+        if len(pts) < 2:
+            pts = list(self._rate)[-2:]
+        (t0, s0), (t1, s1) = pts[0], pts[-1]
+        return (s1 - s0) / (t1 - t0) if t1 > t0 else 0.0
+
+    def _publish(self, overlap_now: bool = False) -> None:
+        """Replace the snapshot with a copy of the current state (public packer API only).
+
+        ``overlap_now``: the configuration changed without a step (generate, load, end step), so the largest
+        overlap is measured afresh. The per-ball overlap (`fiberstudio.scene.per_ball_overlap`) is computed
+        only while the GUI shows it (:attr:`want_overlap`); the per-ball force is the length of the last
+        step's displacement, which is the force ``F`` the step applied.
+        """
+        pk = self.packer
+        if pk is None:
+            return
+        s = pk.system
+        n = s.n_balls
+        last = pk.last
+        if overlap_now or last is None:
+            mo = float(pk.overlap_now()[0]) if n else 0.0
+            self._force = np.zeros(n)
+        else:
+            mo = float(last.max_overlap)
+        ov = None
+        if self.want_overlap and n:
+            from fiberstudio.scene import per_ball_overlap
+
+            p = pk.config.packing
+            ov = per_ball_overlap(s, related_path=int(p.related_path), softshell=float(p.softshell))
+        recs = pk.history.records
+        vf = math.nan
+        for r in reversed(recs):
+            v = r.get("volume_fraction", math.nan)
+            if v is not None and math.isfinite(v):
+                vf = float(v)
+                break
+        force = self._force if self._force is not None and self._force.shape == (n,) else np.zeros(n)
+        self._seq += 1
+        snap = Snapshot(
+            seq=self._seq, gen=self._gen, packer=pk, step=pk.step_count,
+            x=np.array(s.x, copy=True), r=np.array(s.r, copy=True),
+            overlap=ov if ov is not None else np.zeros(n), force=force.copy(), overlap_valid=ov is not None,
+            status=pk.status, running=self._target is not None,
+            total=last.total if last else math.nan, repulsion=last.repulsion if last else math.nan,
+            recover=last.recover if last else math.nan, max_overlap=mo, stop_limit=pk.stop_limit(),
+            volume_fraction=vf, steps_per_second=self._steps_per_second(), n_hist=len(pk.history.step),
+            n_rec=len(recs), end_step_done=pk.end_step_done, n_fibers=s.n_fibers, n_balls=n)
+        with self._lock:
+            self._snap = snap
+
+
+_titles = {
+    "generate": "Generate failed", "load": "Cannot open the state", "reset": "Reset failed",
+    "run": "Packing stopped", "end_step": "End step failed", "set_params": "Parameter not applied",
+    "set_config": "Parameter not applied", "call": "Failed",
+}
+
+
+def _message(e: BaseException) -> str:
+    """The CLI's one-line text for engine errors (``key: reason (got value)``), else the exception text."""
+    from engine.errors import ConfigError, StateError
+
+    if isinstance(e, (ConfigError, StateError)):
+        return cli_message(e)
+    return f"{type(e).__name__}: {e}" if not isinstance(e, RuntimeError) else str(e)
+
+
+def cli_message(e: BaseException) -> str:
+    """Exactly what ``fiberstudio`` prints for a ConfigError / StateError, without the ``error: `` prefix."""
+    key = getattr(e, "key", "input")
+    reason = getattr(e, "reason", str(e))
+    value = getattr(e, "value", None)
+    extra = f" (got {value!r})" if value is not None else ""
+    return f"{key}: {reason}{extra}".replace("\n", " ")

@@ -1,0 +1,502 @@
+"""The desktop app, driven through its widgets (pytest-qt, xcb platform under Xvfb: ``make test``).
+
+They skip only when there is no display at all (no DISPLAY / WAYLAND_DISPLAY). Timing is checked
+loosely (a 2-core machine with software OpenGL is slow and noisy): a GUI-thread heartbeat must keep
+ticking with no gap over 1 s, and a pause must stop the step counter within 1.5 s.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HAVE_DISPLAY = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("win32",
+                                                                                                          "darwin")
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.skipif(not HAVE_DISPLAY, reason="no display (DISPLAY is not set): run the GUI tests under "
+                                                "xvfb-run, as `make test` does"),
+]
+
+if HAVE_DISPLAY:
+    # the 3D widget needs a real platform; an "offscreen" left in the environment would break it
+    if os.environ.get("QT_QPA_PLATFORM", "").startswith("offscreen") and os.environ.get("DISPLAY"):
+        os.environ["QT_QPA_PLATFORM"] = "xcb"
+    import fiberstudio.gui  # noqa: F401  (binds qtpy/pyqtgraph to PySide6, sets OMP_WAIT_POLICY)
+
+ROOT = Path(__file__).resolve().parents[1]
+SCREENSHOT = ROOT / "screenshots" / "gui.png"
+SIZE = (1280, 800)
+# Mean absolute difference (0-255, over RGB) between the screenshot and the committed one, after both are
+# averaged down 8x8 (160 x 100 pixels). Measured here: the same state in a fresh window 0.00 (the state is
+# deterministic: fixed preset and seed, not stepped, fixed size, no timings shown); the nearest wrong states
+# are 4.0 (after 20 steps), 6.1 (preset table1-beta10), 6.6 (seed 2) and 10.9 (nothing generated). Another
+# machine's font rasterizer or GL driver moves text and edges by a pixel, which the 8x8 averaging keeps
+# to about 1-2. 3.0 sits between the two.
+SCREENSHOT_THRESHOLD = 3.0
+WAIT = 60_000  # ms, generous: the first run may compile kernels and shaders
+
+
+# ------------------------------------------------------------------------------------------------ fixtures
+def make_window(qtbot, monkeypatch, **kw):
+    from PySide6 import QtWidgets
+
+    from fiberstudio.gui.app import make_app, open_window, style_app
+
+    style_app(make_app())
+    # closing with unsaved work asks; in tests the answer is "discard" unless a test says otherwise
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
+                        staticmethod(lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Discard))
+    kw.setdefault("preset_name", "table1-beta1")
+    kw.setdefault("generate", False)
+    w = open_window(size=SIZE, **kw)
+    qtbot.addWidget(w)
+    qtbot.waitExposed(w)
+    return w
+
+
+@pytest.fixture
+def win(qtbot, monkeypatch):
+    w = make_window(qtbot, monkeypatch)
+    qtbot.waitUntil(lambda: w.worker.ready, timeout=WAIT)
+    yield w
+    w.shutdown()
+    w.close()
+    assert not w.worker.alive
+
+
+class Heartbeat:
+    """A 20 ms QTimer on the GUI thread; records the largest gap between two ticks."""
+
+    def __init__(self) -> None:
+        from PySide6 import QtCore
+
+        self.last = time.perf_counter()
+        self.max_gap = 0.0
+        self.timer = QtCore.QTimer()
+        self.timer.timeout.connect(self._beat)
+        self.timer.start(20)
+
+    def _beat(self) -> None:
+        now = time.perf_counter()
+        self.max_gap = max(self.max_gap, now - self.last)
+        self.last = now
+
+    def stop(self) -> float:
+        self.timer.stop()
+        return self.max_gap
+
+
+def field(w, key: str):
+    from PySide6 import QtWidgets
+
+    wid = w.findChild(QtWidgets.QWidget, f"field_{key}")
+    assert wid is not None, key
+    if isinstance(wid, QtWidgets.QComboBox) and wid.isEditable():
+        return wid.lineEdit()
+    return wid
+
+
+def type_into(qtbot, w, key: str, text: str) -> None:
+    e = field(w, key)
+    e.setFocus()
+    e.selectAll()
+    e.clear()
+    qtbot.keyClicks(e, text)
+
+
+def child(w, name: str):
+    from PySide6 import QtCore
+
+    c = w.findChild(QtCore.QObject, name)
+    assert c is not None, name
+    return c
+
+
+def label(w, name: str) -> str:
+    from PySide6 import QtWidgets
+
+    lab = w.findChild(QtWidgets.QLabel, name)
+    assert lab is not None, name
+    return lab.text()
+
+
+def button(w, name: str):
+    from PySide6 import QtWidgets
+
+    b = w.findChild(QtWidgets.QAbstractButton, name)
+    assert b is not None, name
+    return b
+
+
+def click(qtbot, b) -> None:
+    from PySide6 import QtCore
+
+    assert b.isEnabled(), b.objectName()
+    qtbot.mouseClick(b, QtCore.Qt.MouseButton.LeftButton)
+
+
+def generate(qtbot, w) -> None:
+    gen = w.view.gen
+    click(qtbot, button(w, "generateButton"))
+    qtbot.waitUntil(lambda: w.view.gen != gen and w.view.scene is not None and label(w, "status_step") == "step 0",
+                    timeout=WAIT)
+
+
+def steps(w) -> int:
+    return w.worker.packer.step_count
+
+
+def idle(qtbot, w) -> None:
+    qtbot.waitUntil(lambda: not w._running and w.worker.events.empty() and not w.worker.running, timeout=WAIT)
+    qtbot.waitUntil(lambda: w._snap is not None and w._snap.seq == w.worker.latest().seq, timeout=WAIT)
+
+
+# ---------------------------------------------------------------------------------------------------- tests
+def test_generate_step_run_pause(win, qtbot):
+    beat = Heartbeat()
+    type_into(qtbot, win, "fibers.count", "60")
+    type_into(qtbot, win, "packing.rho", "0.3")
+    type_into(qtbot, win, "seed", "7")
+    assert win.panel.valid
+    generate(qtbot, win)
+    pk = win.worker.packer
+    assert pk.system.n_fibers == 60 and pk.params["rho"] == 0.3 and pk.config.seed == 7
+    x0 = win.view.points()
+    assert x0.shape == (pk.system.n_balls, 3)
+
+    # shape keys are pending until Generate; packing keys act at the next step
+    type_into(qtbot, win, "seed", "8")
+    assert "seed" in win.panel.pending_keys() and child(win, "pendingLabel").isVisible()
+    assert label(win, "label_seed").startswith("●")
+    type_into(qtbot, win, "seed", "7")
+    assert win.panel.pending_keys() == []
+
+    for i in range(1, 21):
+        click(qtbot, button(win, "button_step"))
+        qtbot.waitUntil(lambda i=i: label(win, "status_step") == f"step {i}", timeout=WAIT)
+    assert steps(win) == 20
+
+    type_into(qtbot, win, "packing.rho", "0.25")
+    click(qtbot, button(win, "button_run"))
+    qtbot.waitUntil(lambda: steps(win) >= 60 and win._running, timeout=WAIT)
+    assert label(win, "status_state") == "running"
+    t0 = time.perf_counter()
+    click(qtbot, button(win, "button_pause"))
+    qtbot.waitUntil(lambda: not win.worker.running, timeout=3000)
+    assert time.perf_counter() - t0 < 1.5, "pause took too long"
+    idle(qtbot, win)
+    s = steps(win)
+    qtbot.wait(400)
+    assert steps(win) == s, "the step counter moved after pause"
+    assert pk.params["rho"] == 0.25
+
+    # status bar == engine
+    qtbot.waitUntil(lambda: label(win, "status_step") == f"step {s}", timeout=WAIT)
+    last = pk.last
+    assert label(win, "status_force") == f"force {last.total:.4g} (stop {pk.stop_limit():.3g})"
+    assert label(win, "status_rate").endswith(" steps/s") and float(label(win, "status_rate").split()[0]) > 0
+    assert label(win, "status_overlap") == f"overlap {last.max_overlap:.4g}"
+    vf = [r["volume_fraction"] for r in pk.history.records if np.isfinite(r["volume_fraction"])][-1]
+    assert label(win, "status_vf") == f"vf {vf * 100:.2f} %"
+    assert label(win, "status_state") == ("paused" if pk.status == "running" else pk.status)
+
+    # both plots hold the data points of the run
+    qtbot.waitUntil(lambda: win.plots.forces.n_points() == len(pk.history.step), timeout=WAIT)
+    assert win.plots.forces.n_points() == s
+    xs, ys = win.plots.forces.curves["repulsion"].getData()
+    assert len(xs) == s and np.isfinite(ys).any()
+    assert win.plots.estimators.n_points() == len(pk.history.records) >= 3
+    xe, ye = win.plots.estimators.curves["length"].getData()
+    assert len(xe) >= 3 and np.nanmax(np.abs(ye - 1.0)) < 0.5  # length / requested length ~ 1
+
+    # the view's points moved, to exactly the engine's positions
+    x1 = win.view.points()
+    assert np.abs(x1 - x0).max() > 1e-6
+    np.testing.assert_array_equal(x1, pk.system.x)
+
+    assert beat.stop() < 1.0, f"the GUI thread was blocked for {beat.max_gap:.2f} s"
+
+
+def test_invalid_input_marks_field_and_disables_generate(win, qtbot, tmp_path, capsys):
+    from fiberstudio.cli import main as cli_main
+
+    gen_button = button(win, "generateButton")
+    assert gen_button.isEnabled()
+    type_into(qtbot, win, "packing.rho", "2")
+    err = child(win, "error_packing.rho")
+    assert err.isVisible() and field(win, "packing.rho").property("invalid")
+    assert not gen_button.isEnabled() and not win.act["generate"].isEnabled()
+    # the very line the CLI prints for the same value
+    assert cli_main(["pack", "--preset", "table1-beta1", "--set", "packing.rho=2", "-o", str(tmp_path / "o")]) == 2
+    assert err.text() == capsys.readouterr().err.strip()
+
+    type_into(qtbot, win, "packing.rho", "0.3")
+    assert not err.isVisible() and gen_button.isEnabled()
+
+    # a distribution table with a missing parameter is marked at its key
+    type_into(qtbot, win, "fibers.length", '{dist = "normal", mean = 50}')
+    assert "fibers.length.sd: is required for dist 'normal'" in label(win, "error_fibers.length")
+    assert not gen_button.isEnabled()
+    type_into(qtbot, win, "fibers.length", '{dist = "normal", mean = 50, sd = 5}')
+    assert gen_button.isEnabled()
+    # a cross check (count and volume fraction both empty) names its key too
+    field(win, "fibers.count").clear()
+    assert "give fibers.count or fibers.volume_fraction" in label(win, "error_fibers.count")
+    assert not gen_button.isEnabled()
+    type_into(qtbot, win, "fibers.volume_fraction", "0.3")
+    assert gen_button.isEnabled() and win.panel.config().fibers.volume_fraction == 0.3
+
+
+def test_exports_from_the_menu_load_back(win, qtbot, tmp_path, monkeypatch):
+    import pyvista as pv
+    import tifffile
+    from PySide6 import QtGui, QtWidgets
+
+    from engine.packer import Packer
+    from engine.state import load_state
+
+    generate(qtbot, win)
+    win.stepn_spin.setValue(5)
+    click(qtbot, button(win, "button_stepn"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 5", timeout=WAIT)
+    idle(qtbot, win)
+    pk = win.worker.packer
+    target = {"path": ""}
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getSaveFileName",
+                        staticmethod(lambda *a, **k: (target["path"], "")))
+    names = {"state": "s.npz", "vtp": "f.vtp", "stl": "f.stl", "ply": "f.ply", "tiff": "f.tif", "vti": "f.vti",
+             "png": "view.png", "report": "report.json", "history": "history.csv"}
+    menu = win.findChild(QtWidgets.QMenu, "exportMenu")
+    actions = {a.objectName(): a for a in menu.actions()}
+    for kind, name in names.items():
+        target["path"] = str(tmp_path / name)
+        actions[f"export_{kind}"].trigger()
+        qtbot.waitUntil(lambda p=tmp_path / name: p.exists(), timeout=WAIT)
+    idle(qtbot, win)
+    assert not win.dialogs, win.last_error
+
+    system, meta, _arrays = load_state(tmp_path / "s.npz")
+    np.testing.assert_array_equal(system.x, pk.system.x)
+    assert Packer.load(str(tmp_path / "s.npz")).step_count == 5 and not win.state_dirty
+    assert pv.read(tmp_path / "f.vtp").n_points == pk.system.n_balls
+    assert pv.read(tmp_path / "f.stl").n_cells > 0 and pv.read(tmp_path / "f.ply").n_cells > 0
+    img = tifffile.imread(tmp_path / "f.tif")
+    assert img.ndim == 3 and img.max() == 1
+    assert np.prod(pv.read(tmp_path / "f.vti").dimensions) == img.size
+    q = QtGui.QImage(str(tmp_path / "view.png"))
+    assert not q.isNull() and q.width() > 100
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["steps"] == 5 and rep["n_balls"] == pk.system.n_balls and "final" in rep
+    rows = list(csv.DictReader((tmp_path / "history.csv").open()))
+    assert [int(r["step"]) for r in rows] == list(range(0, 6))
+
+    # the saved state opens again (as `fiberstudio gui STATE.npz` does) and packs on from step 5
+    gen = win.view.gen
+    win.open_path(tmp_path / "s.npz")
+    qtbot.waitUntil(lambda: win.view.gen != gen and label(win, "status_step") == "step 5", timeout=WAIT)
+    np.testing.assert_array_equal(win.view.points(), system.x)
+    assert win.source == "s.npz" and not win.state_dirty
+
+    # the plots save as PNG and CSV
+    for name in ("forcePlot_savepng", "forcePlot_savecsv", "estimatorPlot_savepng", "estimatorPlot_savecsv"):
+        target["path"] = str(tmp_path / (name + (".png" if name.endswith("png") else ".csv")))
+        click(qtbot, button(win, name))
+        assert Path(target["path"]).stat().st_size > 0
+    rows = list(csv.reader((tmp_path / "forcePlot_savecsv.csv").open()))
+    assert rows[0][:4] == ["step", "repulsion", "recover", "total"] and len(rows) == 6
+    assert not QtGui.QImage(str(tmp_path / "estimatorPlot_savepng.png")).isNull()
+
+    # a failed export shows a dialog and nothing is lost
+    target["path"] = str(tmp_path / "missing" / "f.vtp")
+    actions["export_vtp"].trigger()
+    qtbot.waitUntil(lambda: bool(win.dialogs), timeout=WAIT)
+    assert "does not exist" in win.last_error
+    for d in list(win.dialogs):
+        d.close()
+    click(qtbot, button(win, "button_step"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 6", timeout=WAIT)
+
+
+def test_corrupt_state_and_unconverged_run_show_dialogs(win, qtbot, tmp_path, monkeypatch):
+    from PySide6 import QtWidgets
+
+    generate(qtbot, win)
+    gen, x = win.view.gen, win.view.points()
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 this is not a state file")
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", staticmethod(lambda *a, **k: (str(bad), "")))
+    win.act["open"].trigger()
+    qtbot.waitUntil(lambda: bool(win.dialogs), timeout=WAIT)
+    assert str(bad) in win.last_error
+    assert win.dialogs[-1].objectName() == "errorDialog"
+    idle(qtbot, win)
+    assert win.view.gen == gen and steps(win) == 0
+    np.testing.assert_array_equal(win.view.points(), x)
+    for d in list(win.dialogs):
+        d.close()
+
+    # a packing that does not converge within max_steps: a dialog, the state stays, packing can go on
+    type_into(qtbot, win, "packing.max_steps", "3")
+    qtbot.waitUntil(lambda: win.worker.packer.params["max_steps"] == 3, timeout=WAIT)
+    click(qtbot, button(win, "button_run"))
+    qtbot.waitUntil(lambda: bool(win.dialogs), timeout=WAIT)
+    assert "did not converge" in win.last_error and steps(win) == 3
+    qtbot.waitUntil(lambda: label(win, "status_state") == "not_converged", timeout=WAIT)
+    for d in list(win.dialogs):
+        d.close()
+    type_into(qtbot, win, "packing.max_steps", "10000")
+    click(qtbot, button(win, "button_step"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 4", timeout=WAIT)
+
+
+def test_run_flag_and_close_during_run(qtbot, monkeypatch):
+    """``fiberstudio gui --run``: generate and pack at once; the GUI thread stays live from the moment the
+    window is up (the kernel warm-up runs on the worker meanwhile); closing while it runs ends the worker
+    cleanly."""
+    w = make_window(qtbot, monkeypatch, run=True)
+    beat = Heartbeat()
+    qtbot.waitUntil(lambda: w.worker.running and w.worker.packer is not None and steps(w) > 3, timeout=WAIT)
+    qtbot.waitUntil(lambda: label(w, "status_state") == "running", timeout=WAIT)
+    qtbot.waitUntil(lambda: w.state_dirty, timeout=WAIT)  # the shown snapshot is past step 0
+    t0 = time.perf_counter()
+    w.close()  # unsaved work: the (patched) question answers "discard"
+    assert not w.isVisible()
+    assert not w.worker.alive, "the worker thread is still running"
+    assert time.perf_counter() - t0 < 10.0
+    assert beat.stop() < 1.0, f"the GUI thread was blocked for {beat.max_gap:.2f} s"
+
+
+def test_unsaved_state_is_offered_on_close(win, qtbot, tmp_path, monkeypatch):
+    from PySide6 import QtWidgets
+
+    from engine.packer import Packer
+
+    generate(qtbot, win)
+    click(qtbot, button(win, "button_step"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 1", timeout=WAIT)
+    idle(qtbot, win)
+    assert win.state_dirty and win.windowTitle().endswith("*")
+    asked = []
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
+                        staticmethod(lambda *a, **k: asked.append(a[2]) or QtWidgets.QMessageBox.StandardButton.Save))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getSaveFileName",
+                        staticmethod(lambda *a, **k: (str(tmp_path / "last.npz"), "")))
+    win.close()
+    qtbot.waitUntil(lambda: not win.isVisible(), timeout=WAIT)
+    assert asked and "step 1" in asked[0]
+    assert Packer.load(str(tmp_path / "last.npz")).step_count == 1
+    assert not win.worker.alive
+
+
+def test_view_controls_reset_and_end_step(win, qtbot):
+    from fiberstudio.scene import COLOR_MODES, DISPLAY_MODES
+
+    generate(qtbot, win)
+    x0 = win.view.points()
+    win.stepn_spin.setValue(30)
+    click(qtbot, button(win, "button_stepn"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 30", timeout=WAIT)
+    idle(qtbot, win)
+    cams = {}
+    for name in ("x", "y", "z", "iso"):
+        click(qtbot, button(win, f"camera_{name}"))
+        cams[name] = tuple(round(c, 6) for c in win.view.plotter.camera.position)
+    assert len(set(cams.values())) == 4
+    for mode in DISPLAY_MODES:
+        win.view.mode_combo.setCurrentText(mode)
+        for balls in ("balls", "tubes"):
+            win.view.draw_combo.setCurrentText(balls)
+            for color in COLOR_MODES:
+                win.view.color_combo.setCurrentText(color)
+                assert win.view.scene.color_by == color and win.view.scene.mode == mode
+    # Space runs and pauses (anywhere but in a text field)
+    from PySide6 import QtCore
+
+    win.activateWindow()
+    qtbot.waitUntil(lambda: win.isActiveWindow(), timeout=WAIT)
+    target = win.plots.forces.widget
+    target.setFocus()
+    qtbot.keyClick(target, QtCore.Qt.Key.Key_Space)
+    qtbot.waitUntil(lambda: win.worker.running and steps(win) > 30, timeout=WAIT)
+    qtbot.keyClick(target, QtCore.Qt.Key.Key_Space)
+    qtbot.waitUntil(lambda: not win.worker.running, timeout=3000)
+    idle(qtbot, win)
+
+    # the per-ball overlap comes from the worker while the overlap colours are shown
+    win.view.color_combo.setCurrentText("overlap")
+    qtbot.waitUntil(lambda: win._snap.overlap_valid and win.view.scene.overlap.max() > 0, timeout=WAIT)
+    win.view.mode_combo.setCurrentText("unwrapped")
+
+    # reset: back to the generated centres, step 0
+    click(qtbot, button(win, "button_reset"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 0", timeout=WAIT)
+    idle(qtbot, win)
+    np.testing.assert_array_equal(win.view.points(), x0)
+    assert win.plots.forces.n_points() == 0
+
+    # end step on an unconverged packing: applied (no overlap left) but never called converged
+    click(qtbot, button(win, "button_step"))
+    qtbot.waitUntil(lambda: label(win, "status_step") == "step 1", timeout=WAIT)
+    click(qtbot, button(win, "button_endstep"))
+    qtbot.waitUntil(lambda: win.worker.packer.end_step_done and label(win, "status_state") == "not_converged",
+                    timeout=WAIT)
+    idle(qtbot, win)
+    assert win.worker.packer.overlap_now()[0] == 0.0
+    assert label(win, "status_overlap") == "overlap 0"
+    assert not button(win, "button_step").isEnabled() and not button(win, "button_run").isEnabled()
+
+
+def _small(img: np.ndarray, k: int = 8) -> np.ndarray:
+    h, w = (img.shape[0] // k) * k, (img.shape[1] // k) * k
+    return img[:h, :w].reshape(h // k, k, w // k, k, 3).mean(axis=(1, 3))
+
+
+def _qimage_rgb(q) -> np.ndarray:
+    from PySide6 import QtGui
+
+    q = q.convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    arr = np.frombuffer(q.constBits(), dtype=np.uint8, count=q.sizeInBytes()).reshape(q.height(), q.bytesPerLine())
+    return arr[:, : q.width() * 3].reshape(q.height(), q.width(), 3).copy()
+
+
+def test_screenshot(win, qtbot, tmp_path):
+    """Whole window, deterministic state: preset table1-beta1, generated, not stepped, 1280 x 800."""
+    from PySide6 import QtGui
+
+    assert (win.width(), win.height()) == SIZE
+    generate(qtbot, win)
+    idle(qtbot, win)
+    win.statusBar().clearMessage()
+    win.panel.preset_combo.setFocus()
+    qtbot.wait(300)
+    qtbot.waitUntil(lambda: win.plots.estimators.n_points() == 1, timeout=WAIT)
+    img = _qimage_rgb(win.grab().toImage())
+    assert img.shape[:2] == (SIZE[1], SIZE[0])
+    # not blank: the whole window and the 3D view both have structure, and the view shows coloured fibers
+    assert img.std() > 20
+    view = _qimage_rgb(win.view.plotter.grabFramebuffer()) if hasattr(win.view.plotter, "grabFramebuffer") \
+        else win.view.image()
+    assert view.std() > 15
+    sat = view.max(axis=2).astype(int) - view.min(axis=2).astype(int)
+    assert (sat > 60).mean() > 0.05, "no coloured fibers in the 3D view"
+
+    new = tmp_path / "gui.png"
+    assert win.grab().save(str(new), "PNG")
+    if SCREENSHOT.exists():
+        ref = _qimage_rgb(QtGui.QImage(str(SCREENSHOT)))
+        assert ref.shape == img.shape, f"{SCREENSHOT} is {ref.shape[1]}x{ref.shape[0]}"
+        diff = float(np.abs(_small(img.astype(float)) - _small(ref.astype(float))).mean())
+        if os.environ.get("FIBERSTUDIO_UPDATE_SCREENSHOTS"):
+            SCREENSHOT.write_bytes(new.read_bytes())
+        assert diff < SCREENSHOT_THRESHOLD, f"{SCREENSHOT} differs by {diff:.2f} (> {SCREENSHOT_THRESHOLD})"
+    else:
+        SCREENSHOT.parent.mkdir(exist_ok=True)
+        SCREENSHOT.write_bytes(new.read_bytes())

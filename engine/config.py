@@ -155,6 +155,10 @@ SCHEMA: tuple[Field, ...] = (
     Field("packing.orientation_friction_deg", "pair", [0.5, 2.0],
           "Friction break points of the orientation force, as chord angle deviations in degrees.",
           unit="deg", lo=0.0, hi=180.0),
+    Field("packing.momentum", "float", 0.0,
+          "Beyond the paper (opt-in): accelerated relaxation, each ball keeps this fraction of its last move while "
+          "the force does not oppose it (0 = the paper's scheme; same stop and acceptance tests).",
+          lo=0.0, hi=0.99),
     # estimators
     Field("estimators.every", "int", 10,
           "Record the estimators every this many steps (force strengths are recorded every step); 0 = only at the start and end.",

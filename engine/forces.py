@@ -2,10 +2,15 @@
 
 Every kernel is a *gather*: the iteration for ball ``p`` reads the current
 configuration and writes only the slots of ``p``. There are no atomics and no
-races, and each ball's sums run in a fixed order (cells in a fixed order,
-balls in a cell by index), so a step gives the same bits with any number of
-threads. Sums over all balls are done in fixed blocks, also thread-count
-independent.
+races, and each ball's sums run in a fixed order, so a step gives the same bits
+with any number of threads. Sums over all balls are done in fixed blocks, also
+thread-count independent.
+
+The packer uses the fused kernels at the end of this module (``step_par`` /
+``step_ser`` over the run-length Verlet list of ``engine.cellgrid``, partners
+in ascending index); the cell-order kernels ``repulsion`` and
+``combine_and_move`` above are the previous formulation, kept as a public,
+self-contained reference.
 """
 
 from __future__ import annotations
@@ -384,23 +389,487 @@ def block_max(v: np.ndarray, out: np.ndarray) -> None:
         out[bidx] = s
 
 
-def det_sum(v: np.ndarray) -> float:
-    """Deterministic sum: fixed blocks, then the block sums in order."""
+# ---------------------------------------------------------------------------------------------------------
+# Fused packing step over the run-length Verlet list (engine.cellgrid.VerletList), used by engine.packer
+#
+# One kernel does the whole step for a block of balls: the repulsion over the ball's runs (partners in
+# ascending index), the spring and angle recover forces, ``F = F_rp + rho F_rec``, the ``F_max`` clamp and
+# ``x_new = x + F``. Per ball it is the same arithmetic, in the same order, as ``repulsion`` +
+# ``combine_and_move`` with the partners visited in ascending index. Each block writes only its balls'
+# slots of ``x_new`` and one row of ``part`` (the block's sums, in ball order, and maxima), so the result
+# does not depend on the number of threads; the rows are then combined in block order.
+#
+# The code is written out in one body on purpose: numba calls to helpers that take arrays pay reference
+# counting per call, which costs more than the arithmetic here.
+
+RBLOCK = 1024
+NPART = 10
+P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD = range(NPART)
+
+
+@njit(nogil=True, cache=True)
+def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell, seed,
+                rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
+    n = x.shape[0]
+    lo = bk * RBLOCK
+    hi = min(n, lo + RBLOCK)
+    lx, ly, lz = box[0], box[1], box[2]
+    rep_s = 0.0
+    rec_s = 0.0
+    tot_s = 0.0
+    omax_b = 0.0
+    cnt_b = 0
+    dcur = 0.0
+    dnew = 0.0
+    rmax = 0.0
+    rmin = math.inf
+    bad = 0
+    carry = False
+    cwx = 0.0
+    cwy = 0.0
+    cwz = 0.0
+    for p in range(lo, hi):
+        px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+        rp = r[p]
+        if rp > rmax:
+            rmax = rp
+        if rp < rmin:
+            rmin = rp
+        # ---- repulsion (SPEC 3.1), partners in ascending index
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        for k in range(rpos[p], rpos[p] + rcnt[p]):
+            q0 = np.int64(run_q[k])
+            m = np.int64(run_m[k])
+            ln = m & 0xFF
+            sx = lx * float(((m >> 8) & 0xFF) - 128)
+            sy = ly * float(((m >> 16) & 0xFF) - 128)
+            sz = lz * float(((m >> 24) & 0xFF) - 128)
+            for q in range(q0, q0 + ln):
+                dx = (px - x[q, 0]) - sx
+                dy = (py - x[q, 1]) - sy
+                dz = (pz - x[q, 2]) - sz
+                d2 = dx * dx + dy * dy + dz * dz
+                reach = softshell * (rp + r[q])
+                if d2 >= reach * reach:
+                    continue
+                d = math.sqrt(d2)
+                ov = reach - d
+                if ov > omax_b:
+                    omax_b = ov
+                if q > p:
+                    cnt_b += 1
+                if d > 1e-12 * reach:
+                    w = 0.5 * ov / d
+                    fx += w * dx
+                    fy += w * dy
+                    fz += w * dz
+                else:
+                    a_ = p if p < q else q
+                    b_ = q if p < q else p
+                    ux, uy, uz = _hash_dir(a_, b_, seed)
+                    sg = 0.5 * ov if p < q else -0.5 * ov
+                    fx += sg * ux
+                    fy += sg * uy
+                    fz += sg * uz
+        # ---- spring recover force (SPEC 3.3). Edge (p-1, p) gives ball p exactly minus what it gave ball
+        # p-1 (the same arithmetic with the difference negated), so it is carried over from the last ball.
+        f = fiber_id[p]
+        fa = offsets[f]
+        fb = offsets[f + 1]
+        rx = 0.0
+        ry = 0.0
+        rz = 0.0
+        if p != fa:
+            if p == lo:  # first ball of the block: nothing carried
+                q = p - 1
+                D = d_orig[q]
+                vx = px - x[q, 0]
+                vy = py - x[q, 1]
+                vz = pz - x[q, 2]
+                c2 = vx * vx + vy * vy + vz * vz
+                DD = D * D
+                if not (c2 > spr_lo * DD and c2 < spr_hi * DD):
+                    cur = math.sqrt(c2)
+                    if D > 0.0 and cur > 0.0:
+                        dD = D - cur
+                        fr = friction(abs(dD) / D, ds, de)
+                        if fr > 0.0:
+                            w = fr * dD / cur
+                            rx += w * vx
+                            ry += w * vy
+                            rz += w * vz
+            elif carry:
+                rx += -cwx
+                ry += -cwy
+                rz += -cwz
+        carry = False
+        if p != fb - 1:
+            q = p + 1
+            D = d_orig[p]
+            vx = px - x[q, 0]
+            vy = py - x[q, 1]
+            vz = pz - x[q, 2]
+            c2 = vx * vx + vy * vy + vz * vz
+            DD = D * D
+            if not (c2 > spr_lo * DD and c2 < spr_hi * DD):  # else |dD| / D surely below ds: friction 0
+                cur = math.sqrt(c2)
+                if D > 0.0 and cur > 0.0:
+                    dD = D - cur
+                    fr = friction(abs(dD) / D, ds, de)
+                    if fr > 0.0:
+                        w = fr * dD / cur
+                        cwx = w * vx
+                        cwy = w * vy
+                        cwz = w * vz
+                        rx += cwx
+                        ry += cwy
+                        rz += cwz
+                        carry = True
+        # ---- open angle spring (SPEC 3.4)
+        if p > fa and p < fb - 1:
+            alpha0 = a_orig[p]
+            x1x, x1y, x1z = x[p - 1, 0], x[p - 1, 1], x[p - 1, 2]
+            x2x, x2y, x2z = x[p + 1, 0], x[p + 1, 1], x[p + 1, 2]
+            ax_, ay_, az_ = x1x - px, x1y - py, x1z - pz
+            bx_, by_, bz_ = x2x - px, x2y - py, x2z - pz
+            cx = ay_ * bz_ - az_ * by_
+            cy = az_ * bx_ - ax_ * bz_
+            cz = ax_ * by_ - ay_ * bx_
+            alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax_ * bx_ + ay_ * by_ + az_ * bz_)
+            fang = friction(alpha0 - alpha, as_, ae)
+            if fang > 0.0:
+                ux, uy, uz = x2x - x1x, x2y - x1y, x2z - x1z
+                L2 = ux * ux + uy * uy + uz * uz
+                if L2 > 0.0:
+                    t = ((px - x1x) * ux + (py - x1y) * uy + (pz - x1z) * uz) / L2
+                    mx = x1x + t * ux
+                    my = x1y + t * uy
+                    mz = x1z + t * uz
+                    L = math.sqrt(L2)
+                    h1 = t * L
+                    h2 = (1.0 - t) * L
+                    wx, wy, wz = mx - px, my - py, mz - pz
+                    z = math.sqrt(wx * wx + wy * wy + wz * wz)
+                    if z > 0.0:
+                        z0 = 0.0
+                        if h1 > 0.0 and h2 > 0.0 and alpha0 < math.pi:
+                            # angle_z0(h1, h2, alpha0) with cot(alpha0) taken from the table
+                            S = h1 + h2
+                            P = h1 * h2
+                            c = cot_a[p]
+                            disc = c * c * S * S + 4.0 * P
+                            if disc < 0.0:
+                                disc = 0.0
+                            qq = math.sqrt(disc)
+                            if c <= 0.0:
+                                den = qq - c * S
+                                if den > 0.0:
+                                    z0 = 2.0 * P / den
+                            else:
+                                z0 = 0.5 * (c * S + qq)
+                        w = fang * (z - z0) / z
+                        rx += w * wx
+                        ry += w * wy
+                        rz += w * wz
+        if use_orient:
+            ox = px - centre[f, 0]
+            oy = py - centre[f, 1]
+            oz = pz - centre[f, 2]
+            rx += rot[f, 0, 0] * ox + rot[f, 0, 1] * oy + rot[f, 0, 2] * oz
+            ry += rot[f, 1, 0] * ox + rot[f, 1, 1] * oy + rot[f, 1, 2] * oz
+            rz += rot[f, 2, 0] * ox + rot[f, 2, 1] * oy + rot[f, 2, 2] * oz
+        # ---- combine, clamp, move (SPEC 3.5)
+        rx *= rho
+        ry *= rho
+        rz *= rho
+        rep_s += math.sqrt(fx * fx + fy * fy + fz * fz)
+        rec_s += math.sqrt(rx * rx + ry * ry + rz * rz)
+        tx = fx + rx
+        ty = fy + ry
+        tz = fz + rz
+        tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if tn > f_max:
+            sc = f_max / tn
+            tx *= sc
+            ty *= sc
+            tz *= sc
+            tn = f_max
+        tot_s += tn
+        if momentum > 0.0:
+            # opt-in accelerated relaxation: x_new still holds where this ball was one step ago
+            vx = px - x_new[p, 0]
+            vy = py - x_new[p, 1]
+            vz = pz - x_new[p, 2]
+            if tx * vx + ty * vy + tz * vz > 0.0:
+                tx += momentum * vx
+                ty += momentum * vy
+                tz += momentum * vz
+                mn = math.sqrt(tx * tx + ty * ty + tz * tz)
+                if mn > 2.0 * f_max:
+                    sc = 2.0 * f_max / mn
+                    tx *= sc
+                    ty *= sc
+                    tz *= sc
+        nx_ = px + tx
+        ny_ = py + ty
+        nz_ = pz + tz
+        x_new[p, 0] = nx_
+        x_new[p, 1] = ny_
+        x_new[p, 2] = nz_
+        if not (math.isfinite(nx_) and math.isfinite(ny_) and math.isfinite(nz_)):
+            bad = 1
+        bx, by, bz = x_build[p, 0], x_build[p, 1], x_build[p, 2]
+        e = (px - bx) * (px - bx) + (py - by) * (py - by) + (pz - bz) * (pz - bz)
+        if e > dcur:
+            dcur = e
+        e = (nx_ - bx) * (nx_ - bx) + (ny_ - by) * (ny_ - by) + (nz_ - bz) * (nz_ - bz)
+        if e > dnew:
+            dnew = e
+    part[bk, P_REP] = rep_s
+    part[bk, P_REC] = rec_s
+    part[bk, P_TOT] = tot_s
+    part[bk, P_OVMAX] = omax_b
+    part[bk, P_OVCNT] = cnt_b
+    part[bk, P_DCUR] = dcur
+    part[bk, P_DNEW] = dnew
+    part[bk, P_RMAX] = rmax
+    part[bk, P_RMIN] = rmin
+    part[bk, P_BAD] = bad
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
+             ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
+    """The fused step (see above), blocks in parallel."""
+    for bk in prange(part.shape[0]):
+        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell,
+                    seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
+                    x_new, part)
+
+
+@njit(nogil=True, cache=True)
+def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
+             ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
+    """The fused step, blocks one after the other (the same bits as :func:`step_par`)."""
+    for bk in range(part.shape[0]):
+        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell,
+                    seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
+                    x_new, part)
+
+
+@njit(nogil=True, cache=True)
+def cot_table(a_orig: np.ndarray, out: np.ndarray) -> None:
+    """``out[i] = cos(a_orig[i]) / sin(a_orig[i])``, the ``c`` of :func:`angle_z0` (the same expression)."""
+    for i in range(a_orig.shape[0]):
+        out[i] = math.cos(a_orig[i]) / math.sin(a_orig[i])
+
+
+def spring_bounds(ds: float) -> tuple[float, float]:
+    """Squared-length bounds (relative to D^2) inside which the spring friction is surely 0.
+
+    ``f(|dD|/D; ds, de) = 0`` for ``|dD|/D <= ds``; a relative 1e-9 margin keeps the shortcut exact.
+    """
+    if ds <= 0.0:
+        return 2.0, 0.0  # empty interval: always evaluate
+    lo = (1.0 - ds) ** 2 * (1.0 + 1e-9) if ds < 1.0 else -1.0
+    hi = (1.0 + ds) ** 2 * (1.0 - 1e-9)
+    return lo, hi
+
+
+@njit(nogil=True, cache=True)
+def reduce_parts(part, out):
+    """Combine block rows in block order: sums (rep, rec, tot, count), maxima, and the minimum radius."""
+    for k in range(NPART):
+        out[k] = 0.0
+    out[P_RMIN] = math.inf
+    for bk in range(part.shape[0]):
+        out[P_REP] += part[bk, P_REP]
+        out[P_REC] += part[bk, P_REC]
+        out[P_TOT] += part[bk, P_TOT]
+        out[P_OVCNT] += part[bk, P_OVCNT]
+        if part[bk, P_OVMAX] > out[P_OVMAX]:
+            out[P_OVMAX] = part[bk, P_OVMAX]
+        if part[bk, P_DCUR] > out[P_DCUR]:
+            out[P_DCUR] = part[bk, P_DCUR]
+        if part[bk, P_DNEW] > out[P_DNEW]:
+            out[P_DNEW] = part[bk, P_DNEW]
+        if part[bk, P_RMAX] > out[P_RMAX]:
+            out[P_RMAX] = part[bk, P_RMAX]
+        if part[bk, P_BAD] > out[P_BAD]:
+            out[P_BAD] = part[bk, P_BAD]
+        if part[bk, P_RMIN] < out[P_RMIN]:
+            out[P_RMIN] = part[bk, P_RMIN]
+
+
+@njit(nogil=True, cache=True)
+def _overlap_block(bk, x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out, part):
+    """Largest overlap per ball (into ``ov_out`` if it has N entries) and block max / count / displacement."""
+    n = x.shape[0]
+    lo = bk * RBLOCK
+    hi = min(n, lo + RBLOCK)
+    lx, ly, lz = box[0], box[1], box[2]
+    write = ov_out.shape[0] == n
+    omax_b = 0.0
+    cnt_b = 0
+    dcur = 0.0
+    for p in range(lo, hi):
+        px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+        rp = r[p]
+        om = 0.0
+        for k in range(rpos[p], rpos[p] + rcnt[p]):
+            q0 = np.int64(run_q[k])
+            m = np.int64(run_m[k])
+            ln = m & 0xFF
+            sx = lx * float(((m >> 8) & 0xFF) - 128)
+            sy = ly * float(((m >> 16) & 0xFF) - 128)
+            sz = lz * float(((m >> 24) & 0xFF) - 128)
+            for q in range(q0, q0 + ln):
+                dx = (px - x[q, 0]) - sx
+                dy = (py - x[q, 1]) - sy
+                dz = (pz - x[q, 2]) - sz
+                d2 = dx * dx + dy * dy + dz * dz
+                reach = softshell * (rp + r[q])
+                if d2 >= reach * reach:
+                    continue
+                ov = reach - math.sqrt(d2)
+                if ov > om:
+                    om = ov
+                if q > p:
+                    cnt_b += 1
+        if write:
+            ov_out[p] = om
+        if om > omax_b:
+            omax_b = om
+        bx, by, bz = x_build[p, 0], x_build[p, 1], x_build[p, 2]
+        e = (px - bx) * (px - bx) + (py - by) * (py - by) + (pz - bz) * (pz - bz)
+        if e > dcur:
+            dcur = e
+    part[bk, P_OVMAX] = omax_b
+    part[bk, P_OVCNT] = cnt_b
+    part[bk, P_DCUR] = dcur
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def overlaps_par(x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out, part):
+    """Overlaps over the Verlet list (blocks in parallel); see :func:`_overlap_block`."""
+    for bk in prange(part.shape[0]):
+        _overlap_block(bk, x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out, part)
+
+
+@njit(nogil=True, cache=True)
+def overlaps_ser(x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out, part):
+    """Overlaps over the Verlet list (blocks in order); the same bits as :func:`overlaps_par`."""
+    for bk in range(part.shape[0]):
+        _overlap_block(bk, x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out, part)
+
+
+@njit(nogil=True, cache=True)
+def _orient_one(f, x, offsets, mu0, os_, oe, weight, rot, centre):
+    a = offsets[f]
+    b = offsets[f + 1]
+    for i in range(3):
+        centre[f, i] = 0.0
+        for j in range(3):
+            rot[f, i, j] = 0.0
+    if b - a < 2:
+        return
+    for i in range(a, b):
+        centre[f, 0] += x[i, 0]
+        centre[f, 1] += x[i, 1]
+        centre[f, 2] += x[i, 2]
+    inv = 1.0 / (b - a)
+    centre[f, 0] *= inv
+    centre[f, 1] *= inv
+    centre[f, 2] *= inv
+    cx = x[b - 1, 0] - x[a, 0]
+    cy = x[b - 1, 1] - x[a, 1]
+    cz = x[b - 1, 2] - x[a, 2]
+    n = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if n == 0.0:
+        return
+    cx /= n
+    cy /= n
+    cz /= n
+    tx, ty, tz = mu0[f, 0], mu0[f, 1], mu0[f, 2]
+    dot = cx * tx + cy * ty + cz * tz
+    if dot < 0.0:
+        tx, ty, tz, dot = -tx, -ty, -tz, -dot
+    kx = cy * tz - cz * ty
+    ky = cz * tx - cx * tz
+    kz = cx * ty - cy * tx
+    s = math.sqrt(kx * kx + ky * ky + kz * kz)
+    if s < 1e-15:
+        return
+    theta = math.atan2(s, dot)
+    g = weight * friction(theta, os_, oe)
+    if g <= 0.0:
+        return
+    ang = g * theta
+    kx /= s
+    ky /= s
+    kz /= s
+    sa = math.sin(ang)
+    omc = 1.0 - math.cos(ang)
+    rot[f, 0, 0] = omc * (kx * kx - 1.0)
+    rot[f, 0, 1] = -sa * kz + omc * kx * ky
+    rot[f, 0, 2] = sa * ky + omc * kx * kz
+    rot[f, 1, 0] = sa * kz + omc * kx * ky
+    rot[f, 1, 1] = omc * (ky * ky - 1.0)
+    rot[f, 1, 2] = -sa * kx + omc * ky * kz
+    rot[f, 2, 0] = -sa * ky + omc * kx * kz
+    rot[f, 2, 1] = sa * kx + omc * ky * kz
+    rot[f, 2, 2] = omc * (kz * kz - 1.0)
+
+
+@njit(nogil=True, cache=True)
+def orientation_rotations_ser(x, offsets, mu0, os_, oe, weight, rot, centre):
+    """Serial twin of :func:`orientation_rotations` (the same bits)."""
+    for f in range(offsets.shape[0] - 1):
+        _orient_one(f, x, offsets, mu0, os_, oe, weight, rot, centre)
+
+
+@njit(nogil=True, cache=True)
+def _det_sum_ser(v):
     n = v.shape[0]
-    if n == 0:
-        return 0.0
-    out = np.empty((n + BLOCK - 1) // BLOCK)
-    block_sums(v, out)
     s = 0.0
-    for val in out:
-        s += float(val)
+    for bidx in range((n + BLOCK - 1) // BLOCK):
+        b = 0.0
+        for i in range(bidx * BLOCK, min(n, (bidx + 1) * BLOCK)):
+            b += v[i]
+        s += b
     return s
 
 
-def det_max(v: np.ndarray) -> float:
-    n = v.shape[0]
-    if n == 0:
+@njit(nogil=True, cache=True)
+def _det_max_ser(v):
+    s = 0.0
+    for i in range(v.shape[0]):
+        if v[i] > s:
+            s = v[i]
+    return s
+
+
+def det_sum(v: np.ndarray) -> float:
+    """Deterministic sum: fixed blocks of ``BLOCK`` values, then the block sums in order."""
+    if v.shape[0] == 0:
         return 0.0
-    out = np.empty((n + BLOCK - 1) // BLOCK)
-    block_max(v, out)
-    return float(out.max())
+    return float(_det_sum_ser(np.ascontiguousarray(v, dtype=np.float64)))
+
+
+def det_max(v: np.ndarray) -> float:
+    """Largest value (0 for an empty array or all values <= 0)."""
+    if v.shape[0] == 0:
+        return 0.0
+    return float(_det_max_ser(np.ascontiguousarray(v, dtype=np.float64)))
+
+
+@njit(nogil=True, cache=True)
+def all_finite(x: np.ndarray) -> bool:
+    """True if every entry of a 2-d float array is finite."""
+    for i in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            if not math.isfinite(x[i, k]):
+                return False
+    return True

@@ -2,17 +2,32 @@
 
 Step order (each call of :meth:`Packer.step` runs it ``n`` times):
 
-1. wrap the centres into the window and counting-sort them into the cell grid;
-2. repulsion per ball (gather over the neighbour cells), with the largest
-   overlap and the overlap count;
-3. (opt-in) the orientation rotation of each fiber;
-4. spring and angle recover forces per ball, ``F = F_rp + rho (F_rs + F_ra)``,
-   limited to ``F_max``, all displacements applied together (Jacobi);
-5. log ``repulsion = sum |F_rp|``, ``recover = sum |rho F_rec|``,
-   ``total = sum |F_final|``, ``max_overlap``, ``overlap_pairs`` and, every
-   ``estimators.every`` steps, the estimators;
-6. check for NaN/inf (the step is undone and the run stops with status
+1. keep the Verlet neighbour list (``engine.cellgrid.VerletList``) valid: it is
+   rebuilt when a ball has moved half the skin since the last build (or the
+   radii, softshell or related_path changed); it lists, per ball, the runs of
+   non-related balls within ``2 s r_max + skin``;
+2. (opt-in) the orientation rotation of each fiber;
+3. one fused kernel per block of balls (``engine.forces.step_par``/``step_ser``):
+   repulsion over the list (partners in ascending index), spring and angle
+   recover forces, ``F = F_rp + rho (F_rs + F_ra)`` limited to ``F_max``, and
+   ``x_new = x + F`` for every ball from the same configuration (Jacobi);
+4. log ``repulsion = sum |F_rp|``, ``recover = sum |rho F_rec|``,
+   ``total = sum |F_final|``, ``max_overlap``, ``overlap_pairs`` (block sums in
+   ball order, combined in block order) and, every ``estimators.every`` steps,
+   the estimators;
+5. check for NaN/inf (the step is undone and the run stops with status
    ``numerical_error``) and for convergence.
+
+Every per-ball result is a gather written only to the ball's own slot, and the
+repulsion visits the interacting partners in ascending index, so the bits do
+not depend on the thread count, on serial or parallel kernels, or on when the
+neighbour list was built (it is not part of the saved state). Systems below
+``PARALLEL_MIN_BALLS`` run serial kernels.
+
+``packing.momentum`` > 0 is an opt-in accelerated relaxation beyond the paper
+(heavy-ball momentum while the force does not oppose the last move); the stop
+and acceptance tests are the paper's. Its last positions are saved with the
+state for an exact resume.
 
 Packing parameters (``rho``, frictions, ``max_step``, ``stop_factor``, ...) can
 be changed between any two steps with :meth:`Packer.set_params`.
@@ -28,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from engine import forces
-from engine.cellgrid import build_grid, grid_dims, wrap_into
+from engine.cellgrid import VerletList, grid_dims
 from engine.config import FIELDS, Config, check_key
 from engine.errors import ConfigError
 from engine.estimators import ESTIMATOR_KEYS, estimate
@@ -117,6 +132,13 @@ class History:
 
 PACKING_KEYS = tuple(k.split(".", 1)[1] for k in FIELDS if k.startswith("packing."))
 
+# Kernels run serially below this many balls: for small systems the thread wake-ups of a parallel region
+# cost more than they save. Serial and parallel kernels give the same bits.
+PARALLEL_MIN_BALLS = 20_000
+# Verlet skin as a fraction of the interaction distance 2 s r_max (the list is rebuilt when a ball has moved
+# half the skin; it never changes a result, only the speed).
+SKIN_FRACTION = 0.3
+
 
 class Packer:
     """Force-biased packing of one fiber system.
@@ -178,65 +200,134 @@ class Packer:
     def _alloc(self) -> None:
         s = self.system
         n = s.n_balls
-        self._xw = np.empty((n, 3))
-        self._xs = np.empty((n, 3))
-        self._rs = np.empty(n)
-        self._fs = np.empty(n, dtype=np.int64)
-        self._cell_of = np.empty(n, dtype=np.int64)
-        self._order = np.empty(n, dtype=np.int64)
+        self._n = n
         self._x_new = np.empty((n, 3))
-        self._f_rp = np.empty((n, 3))
-        self._ov_max = np.empty(n)
-        self._ov_cnt = np.empty(n, dtype=np.int64)
-        self._rep_n = np.empty(n)
-        self._rec_n = np.empty(n)
-        self._tot_n = np.empty(n)
-        self._disp = np.empty((n, 3))
+        self._x_build = np.zeros((n, 3), dtype=np.float32)  # centres at the list build (float32: 12 B/ball)
+        self._vl = VerletList()
+        self._vl_key: tuple | None = None  # (cutoff, related_path) the list was built for
+        self._vl_offsets = None  # and the fibers (offsets array) it was built for
+        self._vl_stale = True
+        self._vl_fresh = False
+        self._half_skin2 = -1.0
+        self._part = np.zeros(((n + forces.RBLOCK - 1) // forces.RBLOCK, forces.NPART))
+        self._red = np.zeros(forces.NPART)
+        self._no_ov = np.zeros(0)
         nf = s.n_fibers
         self._rot = np.zeros((nf, 3, 3))
         self._centre = np.zeros((nf, 3))
-        self._grid_for_r = None
-        self._dims = np.ones(3, dtype=np.int64) * 2
-        self._cell_start = np.zeros(9, dtype=np.int64)
+        self._rmin: float | None = None
+        self._rmax: float | None = None
+        self._have_prev = False  # self._x_new holds the centres the last step started from
+        self.list_builds = 0
+        self._cot = np.empty(n)  # cot(a_orig), for the angle force's z0
+        self._cot_of = s.a_orig
+        forces.cot_table(s.a_orig, self._cot)
 
-    def _ensure_grid(self, softshell: float) -> None:
+    def _check_buffers(self) -> None:
+        """Re-allocate if the system was swapped for another size; keep ``x`` a C-contiguous float64 array."""
         s = self.system
-        if s.n_balls == 0:
+        x = s.x
+        if x.shape[0] != self._n:
+            self._alloc()
+        if s.a_orig is not self._cot_of:
+            self._cot_of = s.a_orig
+            forces.cot_table(s.a_orig, self._cot)
+        if not (x.flags.c_contiguous and x.dtype == np.float64):
+            s.x = np.ascontiguousarray(x, dtype=np.float64)
+
+    @property
+    def parallel(self) -> bool:
+        """Whether the kernels run in parallel (large systems) or serially (no thread wake-ups)."""
+        return self._n >= PARALLEL_MIN_BALLS
+
+    def _ensure_list(self, softshell: float, related_path: int) -> None:
+        """(Re)build the Verlet list if it is stale or was built for other parameters."""
+        s = self.system
+        if self._rmax is None:
+            self._rmin = float(s.r.min())
+            self._rmax = float(s.r.max())
+        cutoff = 2.0 * float(softshell) * self._rmax
+        key = (cutoff, int(related_path))
+        if not self._vl_stale and key == self._vl_key and self._vl_offsets is s.offsets:
             return
-        cutoff = 2.0 * softshell * float(s.r.max())
-        if self._grid_for_r != cutoff:
-            self._dims = grid_dims(s.box, cutoff)
-            self._cell_start = np.empty(int(np.prod(self._dims)) + 1, dtype=np.int64)
-            self._grid_for_r = cutoff
+        self._vl_offsets = s.offsets
+        grid_dims(s.box, cutoff)  # raises if the window is below twice the interaction distance
+        # the run image shifts are exact while every window side exceeds 2 (cutoff + skin)
+        skin = min(SKIN_FRACTION * cutoff, max(0.0, 0.499 * float(s.box.min()) - cutoff))
+        rl = cutoff + skin
+        xmax = self._vl.build(s.x, s.box, s.offsets, s.fiber_id, int(related_path), rl, self.parallel)
+        np.copyto(self._x_build, s.x, casting="same_kind")
+        # margin: the list scan (1e-6 box) and the float32 build positions (2^-24 |x| per component)
+        h = 0.5 * skin - 1e-6 * float(s.box.max()) - 4.0 * 2.0**-24 * (xmax + 1.0)
+        self._half_skin2 = h * h if h > 0.0 else -1.0
+        self._vl_key = key
+        self._vl_stale = False
+        self._vl_fresh = True  # built on exactly the current centres
+        self.list_builds += 1
 
     # ----------------------------------------------------------------- kernels
-    def _repulsion(self, softshell: float) -> None:
-        """Steps 1-2 on the current configuration: grid, sort, repulsion."""
-        s = self.system
-        p = self.config.packing
-        self._ensure_grid(softshell)
-        wrap_into(s.x, s.box, self._xw)
-        build_grid(self._xw, s.box, self._dims, self._cell_of, self._cell_start, self._order)
-        forces.sort_by_cell(self._xw, s.r, s.fiber_id, self._order, self._xs, self._rs, self._fs)
-        forces.repulsion(self._xs, self._rs, self._fs, self._order, self._cell_start, self._dims, s.box,
-                         float(softshell), int(p.related_path), int(self.config.seed) & 0xFFFFFFFF,
-                         self._f_rp, self._ov_max, self._ov_cnt)
+    def _fused_step(self, softshell: float, rho: float, orient_weight: float, momentum: float = 0.0) -> np.ndarray:
+        """One Jacobi step of the current configuration into ``self._x_new``; returns the reductions.
 
-    def _move(self, rho: float, orient_weight: float) -> None:
+        The reductions (``forces.P_*``): summed |F_rp|, |rho F_rec|, |F_final|, the largest overlap, the
+        overlap count, and bookkeeping (displacements since the list build, radius range, a non-finite flag).
+        ``momentum`` > 0 (opt-in accelerated relaxation) needs ``self._x_new`` to hold the previous centres.
+        """
         s = self.system
-        p = self.config.packing
-        ds, de = p.spring_friction
-        as_, ae = (math.radians(v) for v in p.angle_friction_deg)
-        r_min = float(s.r.min())
-        use_orient = orient_weight > 0.0
-        if use_orient:
-            os_, oe = (math.radians(v) for v in p.orientation_friction_deg)
-            forces.orientation_rotations(s.x, s.offsets, s.mu0, os_, oe, float(orient_weight),
-                                         self._rot, self._centre)
-        forces.combine_and_move(s.x, self._x_new, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._f_rp,
-                                float(rho), float(ds), float(de), float(as_), float(ae),
-                                float(p.max_step) * r_min, use_orient, self._rot, self._centre,
-                                self._rep_n, self._rec_n, self._tot_n, self._disp)
+        pk = self.config._data["packing"]
+        related_path = int(pk["related_path"])
+        ds, de = pk["spring_friction"]
+        as_, ae = (math.radians(v) for v in pk["angle_friction_deg"])
+        spr_lo, spr_hi = forces.spring_bounds(float(ds))
+        seed = int(self.config.seed) & 0xFFFFFFFF
+        red = self._red
+        for _attempt in range(4):
+            self._ensure_list(softshell, related_path)
+            par = self.parallel
+            use_orient = orient_weight > 0.0
+            if use_orient:
+                os_, oe = (math.radians(v) for v in pk["orientation_friction_deg"])
+                orient = forces.orientation_rotations if par else forces.orientation_rotations_ser
+                orient(s.x, s.offsets, s.mu0, os_, oe, float(orient_weight), self._rot, self._centre)
+            kern = forces.step_par if par else forces.step_ser
+            vl = self._vl
+            kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, vl.rpos, vl.rcnt, vl.run_q, vl.run_m,
+                 s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae), spr_lo, spr_hi,
+                 float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot, self._centre,
+                 self._x_build, self._x_new, self._part)
+            momentum = 0.0  # a second attempt has no previous centres any more
+            forces.reduce_parts(self._part, red)
+            if red[forces.P_RMIN] != self._rmin or red[forces.P_RMAX] > self._rmax:
+                # radii changed behind the packer's back: new F_max and cutoff, list and step again
+                self._rmin = self._rmax = None
+                self._vl_stale = True
+                continue
+            if not self._vl_fresh and red[forces.P_DCUR] > self._half_skin2:
+                # centres moved behind the packer's back: the list may miss pairs
+                self._vl_stale = True
+                continue
+            self._vl_stale = red[forces.P_DNEW] > self._half_skin2
+            self._vl_fresh = False  # the caller moves the centres to x_new
+            return red
+        raise RuntimeError("packing step: the neighbour list could not be made valid")
+
+    def _overlaps(self, softshell: float, per_ball: bool = False) -> tuple[float, int, np.ndarray | None]:
+        """Largest overlap, overlapping-pair count and (optionally) the largest overlap of every ball."""
+        s = self.system
+        related_path = int(self.config._data["packing"]["related_path"])
+        ov = np.zeros(s.n_balls) if per_ball else self._no_ov
+        red = self._red
+        for _attempt in range(4):
+            self._ensure_list(softshell, related_path)
+            kern = forces.overlaps_par if self.parallel else forces.overlaps_ser
+            vl = self._vl
+            kern(s.x, s.r, vl.rpos, vl.rcnt, vl.run_q, vl.run_m, s.box, float(softshell), self._x_build, ov, self._part)
+            forces.reduce_parts(self._part, red)
+            if not self._vl_fresh and red[forces.P_DCUR] > self._half_skin2:
+                self._vl_stale = True
+                continue
+            return float(red[forces.P_OVMAX]), int(red[forces.P_OVCNT]), (ov if per_ball else None)
+        raise RuntimeError("overlaps: the neighbour list could not be made valid")
 
     def stop_limit(self) -> float:
         """Convergence limit ``stop_factor * s_W * n`` (s_W the cube root of the window volume)."""
@@ -253,31 +344,47 @@ class Packer:
             The record of the last step run (None if none ran).
         """
         s = self.system
-        p = self.config.packing
         rec = None
         t0 = time.perf_counter()
+        if s.n_balls == 0:
+            # an empty window is trivially hardcore and at rest
+            if int(n) > 0 and self.status not in ("numerical_error",) and not self.end_step_done:
+                self.converged = True
+                self.status = "converged"
+            return None
+        if int(n) > 0 and self.status != "numerical_error" and not self.end_step_done:
+            self._check_buffers()
+            if not forces.all_finite(s.x):
+                # centres were set to NaN/inf between steps: restore the last good ones and stop
+                self._restore_last_good()
+                self.status = "numerical_error"
+                self.seconds += time.perf_counter() - t0
+                return None
+        limit = self.stop_limit()
         for _ in range(int(n)):
             if s.n_balls == 0 or self.status in ("numerical_error",) or self.end_step_done:
                 break
-            self._repulsion(p.softshell)
-            self._move(p.rho, p.orientation_force)
-            rep = forces.det_sum(self._rep_n)
-            recv = forces.det_sum(self._rec_n)
-            tot = forces.det_sum(self._tot_n)
-            mo = forces.det_max(self._ov_max)
-            cnt = int(self._ov_cnt.sum())
-            if not (math.isfinite(rep) and math.isfinite(recv) and math.isfinite(tot)
-                    and bool(np.isfinite(self._x_new).all())):
+            self._check_buffers()
+            pk = self.config._data["packing"]
+            mom = float(pk.get("momentum", 0.0)) if self._have_prev else 0.0
+            red = self._fused_step(pk["softshell"], pk["rho"], pk["orientation_force"], mom)
+            rep = float(red[forces.P_REP])
+            recv = float(red[forces.P_REC])
+            tot = float(red[forces.P_TOT])
+            mo = float(red[forces.P_OVMAX])
+            cnt = int(red[forces.P_OVCNT])
+            if red[forces.P_BAD] != 0.0 or not (math.isfinite(rep) and math.isfinite(recv) and math.isfinite(tot)):
                 self.status = "numerical_error"
                 break
             s.x, self._x_new = self._x_new, s.x
+            self._have_prev = True
             self.step_count += 1
-            value = tot if p.stop_on == "net" else rep + recv
-            conv = value < self.stop_limit()
+            value = tot if pk["stop_on"] == "net" else rep + recv
+            conv = value < limit
             rec = StepRecord(self.step_count, rep, recv, tot, mo, cnt, conv)
             self.history.append(rec)
             self.last = rec
-            every = int(self.config.estimators.every)
+            every = int(self.config._data["estimators"]["every"])
             if every > 0 and self.step_count % every == 0:
                 self.record_estimators()
             self.converged = conv
@@ -287,6 +394,22 @@ class Packer:
             self.status = "running"
         self.seconds += time.perf_counter() - t0
         return rec
+
+    def _restore_last_good(self) -> None:
+        """Recompute the centres of the last step from the ones it started from (kept in ``_x_new``).
+
+        The step is deterministic, so this gives back the same bits (unless parameters or radii were changed
+        in between). Without a previous step there is nothing to restore from.
+        """
+        s = self.system
+        if not self._have_prev or not forces.all_finite(self._x_new):
+            return
+        pk = self.config._data["packing"]
+        s.x, self._x_new = self._x_new, s.x
+        red = self._fused_step(pk["softshell"], pk["rho"], pk["orientation_force"])
+        if red[forces.P_BAD] == 0.0:
+            s.x, self._x_new = self._x_new, s.x
+        self._vl_stale = True
 
     def run(self, callback: Callable[["Packer", StepRecord], None] | None = None,
             should_stop: Callable[[], bool] | None = None, max_steps: int | None = None,
@@ -343,8 +466,9 @@ class Packer:
         """Largest overlap and overlapping-pair count of the current configuration."""
         if self.system.n_balls == 0:
             return 0.0, 0
-        self._repulsion(self.config.packing.softshell)
-        return forces.det_max(self._ov_max), int(self._ov_cnt.sum())
+        self._check_buffers()
+        mo, cnt, _ = self._overlaps(self.config.packing.softshell)
+        return mo, cnt
 
     def recover_strength(self) -> float:
         """``sum |rho (F_rs + F_ra)|`` of the current configuration."""
@@ -354,9 +478,10 @@ class Packer:
         p = self.config.packing
         ds, de = p.spring_friction
         as_, ae = (math.radians(v) for v in p.angle_friction_deg)
+        out = np.empty(s.n_balls)
         forces.recover_strengths(s.x, s.fiber_id, s.offsets, s.d_orig, s.a_orig, float(p.rho), float(ds),
-                                 float(de), float(as_), float(ae), self._rec_n)
-        return forces.det_sum(self._rec_n)
+                                 float(de), float(as_), float(ae), out)
+        return forces.det_sum(out)
 
     # -------------------------------------------------------------- end step
     def end_step(self, kind: str | None = None, max_rounds: int = 10000) -> float:
@@ -375,23 +500,24 @@ class Packer:
             self.end_step_done = kind != "none"
             return self.overlap_now()[0] if s.n_balls else 0.0
         sft = float(p.softshell)
+        self._check_buffers()
         if kind == "shrink":
-            self._repulsion(sft)
-            ov = self._ov_max
+            _mo, _cnt, ov = self._overlaps(sft, per_ball=True)
             shrink = ov > 0
             s.r[shrink] = (s.r[shrink] - ov[shrink] / (2.0 * sft)) * (1.0 - 1e-12)
-            self._grid_for_r = None
+            self._rmin = self._rmax = None
+            self._have_prev = False
         elif kind == "repulsion":
             for _ in range(max_rounds):
                 mo, _cnt = self.overlap_now()
                 if mo <= 0.0:
                     break
-                self._repulsion(sft * (1.0 + 1e-6))
-                self._move(0.0, 0.0)
-                if not np.isfinite(self._x_new).all():
+                red = self._fused_step(sft * (1.0 + 1e-6), 0.0, 0.0)
+                if red[forces.P_BAD] != 0.0:
                     self.status = "numerical_error"
                     break
                 s.x, self._x_new = self._x_new, s.x
+                self._have_prev = False
         else:
             raise ConfigError("packing.end_step", kind, "must be one of 'shrink', 'repulsion', 'none'")
         self.end_step_done = True
@@ -424,6 +550,8 @@ class Packer:
     def state_arrays(self) -> dict[str, np.ndarray]:
         out = self.history.to_arrays()
         out["r_generated"] = self.r_generated
+        if float(self.config._data["packing"].get("momentum", 0.0)) > 0.0 and self._have_prev:
+            out["x_prev"] = self._x_new  # the accelerated mode's memory: needed for an exact resume
         return out
 
     def state_meta(self) -> dict:
@@ -452,4 +580,8 @@ class Packer:
                  r_generated=arrays.get("r_generated"), status=str(meta.get("status", "running")))
         pk.end_step_done = bool(meta.get("end_step_done", False))
         pk.seconds = float(meta.get("seconds", 0.0))
+        prev = arrays.get("x_prev")
+        if prev is not None and prev.shape == pk._x_new.shape:
+            pk._x_new[...] = prev
+            pk._have_prev = True
         return pk

@@ -1,0 +1,332 @@
+"""Invariants of the optimised packing step (issue 6): determinism, exact resume, agreement with a plain
+reference implementation, and the neighbour list's coverage. No timed assertions."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numba
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import engine.packer as packer_mod
+from engine.cellgrid import VerletList, brute_force_pairs
+from engine.config import Config
+from engine.packer import Packer
+from engine.randomwalk import fiber_volume, random_walk
+
+
+def bench_like(n_balls: int, seed: int = 11, phi: float = 0.45, every: int = 0) -> Config:
+    """Chains of 50 balls, r = 1, spacing r/2, isotropic, at the analytic volume fraction ``phi``."""
+    nf = max(1, round(n_balls / 50))
+    side = (nf * fiber_volume(24.5, 1.0) / phi) ** (1.0 / 3.0)
+    return Config({"seed": seed, "window": {"size": [side, side, side]},
+                   "fibers": {"count": nf, "length": 24.5, "radius": 1.0},
+                   "orientation": {"beta": 1.0}, "bending": {"kappa1": 10.0, "kappa2": 100.0},
+                   "estimators": {"every": every}})
+
+
+def digest(pk: Packer) -> str:
+    h = hashlib.sha1(pk.system.x.tobytes())
+    h.update(pk.system.r.tobytes())
+    h.update(np.asarray(pk.history.total).tobytes())
+    h.update(np.asarray(pk.history.repulsion).tobytes())
+    h.update(np.asarray(pk.history.recover).tobytes())
+    h.update(np.asarray(pk.history.max_overlap).tobytes())
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------------------------------- (a) threads
+@pytest.mark.slow
+def test_same_bits_with_1_and_2_threads_parallel_and_serial(monkeypatch):
+    """A ~20k-ball system after 40 steps (several list rebuilds): the same bytes with 1 and 2 threads, and
+    the same bytes from the serial kernels."""
+    cfg = bench_like(20_000)
+    system = random_walk(cfg)
+    saved = numba.get_num_threads()
+    results = {}
+    try:
+        for label, limit, threads in (("par1", 0, 1), ("par2", 0, min(2, numba.config.NUMBA_NUM_THREADS)),
+                                      ("serial", 10**12, 1)):
+            monkeypatch.setattr(packer_mod, "PARALLEL_MIN_BALLS", limit)
+            numba.set_num_threads(threads)
+            pk = Packer(system.copy(), cfg)
+            assert pk.parallel == (limit == 0)
+            pk.step(40)
+            assert pk.list_builds >= 3, "the test must cross neighbour-list rebuilds"
+            results[label] = digest(pk)
+    finally:
+        numba.set_num_threads(saved)
+    assert results["par1"] == results["par2"] == results["serial"]
+
+
+def test_random_walk_same_bits_serial_and_parallel(monkeypatch):
+    import engine.randomwalk as rw
+
+    cfg = bench_like(30_000, seed=5)
+    a = rw.random_walk(cfg)
+    monkeypatch.setattr(rw, "PARALLEL_MIN_BALLS", 10**12)
+    b = rw.random_walk(cfg)
+    for k in ("x", "mu", "r", "d_orig", "a_orig"):
+        assert getattr(a, k).tobytes() == getattr(b, k).tobytes(), k
+
+
+# --------------------------------------------------------------------------------------------- (b) resume
+def _table1_small(every: int = 50) -> Config:
+    return Config({"seed": 3, "window": {"size": [100.0, 100.0, 100.0]},
+                   "fibers": {"count": 100, "length": 50.0, "radius": 5.0},
+                   "bending": {"kappa1": 10.0, "kappa2": 100.0}, "estimators": {"every": every}})
+
+
+def test_exact_resume_across_list_rebuilds(tmp_path):
+    """200 steps, save, load, 300 steps == 500 steps in one go, byte for byte; the resumed run rebuilds its
+    neighbour list at other steps than the uninterrupted one (at load, then whenever it is due)."""
+    cfg = _table1_small()
+    one = Packer(random_walk(cfg), cfg)
+    builds_at = []
+    for _ in range(500):
+        b = one.list_builds
+        one.step(1)
+        if one.list_builds != b:
+            builds_at.append(one.step_count)
+        if one.converged:
+            break
+    assert len(builds_at) >= 5
+    first = Packer(random_walk(cfg), cfg)
+    first.step(200)
+    path = tmp_path / "state.npz"
+    first.save(str(path))
+    second = Packer.load(str(path))
+    second.step(one.step_count - 200)
+    assert second.step_count == one.step_count
+    assert second.system.x.tobytes() == one.system.x.tobytes()
+    assert digest(second) == digest(one)
+    assert [r["step"] for r in second.history.records] == [r["step"] for r in one.history.records]
+
+
+def test_exact_resume_saved_right_at_a_rebuild(tmp_path):
+    """Save on the step where the uninterrupted run rebuilds its list: still the same bytes."""
+    cfg = _table1_small(every=0)
+    one = Packer(random_walk(cfg), cfg)
+    at = None
+    for _ in range(400):
+        b = one.list_builds
+        one.step(1)
+        if one.list_builds != b and one.step_count > 120 and at is None:
+            at = one.step_count
+    assert at is not None
+    first = Packer(random_walk(cfg), cfg)
+    first.step(at)
+    first.save(str(tmp_path / "s.npz"))
+    second = Packer.load(str(tmp_path / "s.npz"))
+    second.step(one.step_count - at)
+    assert second.system.x.tobytes() == one.system.x.tobytes()
+    assert digest(second) == digest(one)
+
+
+def test_positions_changed_between_steps_are_seen():
+    """Moving balls in place between steps (a GUI could) must give the step of a fresh packer."""
+    cfg = _table1_small(every=0)
+    a = Packer(random_walk(cfg), cfg)
+    a.step(30)
+    a.system.x[:50] += 7.5  # far more than the skin
+    a.system.x[200] = a.system.x[900]  # coincident centres too
+    b = Packer(a.system.copy(), cfg, step=a.step_count)
+    a.step(3)
+    b.step(3)
+    assert a.system.x.tobytes() == b.system.x.tobytes()
+
+
+# -------------------------------------------------------------------------------------- (c) reference step
+def _friction(v, xs, xe):
+    v = np.asarray(v, dtype=np.float64)
+    out = np.where(v < xs, 0.0, np.where(v > xe, 1.0, 0.5 - 0.5 * np.cos(np.pi * (v - xs) / max(xe - xs, 1e-300))))
+    return out
+
+
+def _z0(h1, h2, alpha0):
+    """Solve atan(h1/z0) + atan(h2/z0) = alpha0 for z0 > 0 by bisection (independent of the engine)."""
+    if alpha0 >= math.pi:
+        return 0.0
+    g = lambda z: math.atan(h1 / z) + math.atan(h2 / z) - alpha0  # noqa: E731  decreasing in z
+    lo, hi = 1e-300, 1.0
+    while g(hi) > 0:
+        hi *= 2.0
+    return brentq(g, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=500)
+
+
+def reference_step(x, r, offsets, d_orig, a_orig, box, *, softshell, related_path, rho, ds, de, as_deg, ae_deg,
+                   max_step):
+    """One Jacobi step of SPEC 3, in plain numpy over all pairs."""
+    n = x.shape[0]
+    fid = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    # repulsion: every non-related pair, minimum image
+    d = x[:, None, :] - x[None, :, :]
+    d -= box * np.floor(d / box + 0.5)
+    dist = np.sqrt((d * d).sum(-1))
+    idx = np.arange(n)
+    related = (fid[:, None] == fid[None, :]) & (np.abs(idx[:, None] - idx[None, :]) <= related_path)
+    reach = softshell * (r[:, None] + r[None, :])
+    ov = np.where(related, 0.0, np.maximum(0.0, reach - dist))
+    assert not np.any((ov > 0) & (dist < 1e-9)), "the reference does not do coincident centres"
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(ov > 0, 0.5 * ov / dist, 0.0)
+    f_rp = (w[:, :, None] * d).sum(axis=1)
+    # springs and angles
+    f_rec = np.zeros_like(x)
+    as_, ae = math.radians(as_deg), math.radians(ae_deg)
+    for f in range(len(offsets) - 1):
+        a, b = offsets[f], offsets[f + 1]
+        for p in range(a, b):
+            for q, D in ((p - 1, d_orig[p - 1] if p > a else None), (p + 1, d_orig[p] if p < b - 1 else None)):
+                if D is None:
+                    continue
+                v = x[p] - x[q]
+                cur = np.linalg.norm(v)
+                dD = D - cur
+                f_rec[p] += _friction(abs(dD) / D, ds, de) * dD * v / cur
+            if a < p < b - 1:
+                x1, xp, x2 = x[p - 1], x[p], x[p + 1]
+                u1, u2 = x1 - xp, x2 - xp
+                alpha = math.atan2(np.linalg.norm(np.cross(u1, u2)), float(u1 @ u2))
+                fa = float(_friction(a_orig[p] - alpha, as_, ae))
+                if fa > 0:
+                    u = x2 - x1
+                    t = float((xp - x1) @ u / (u @ u))
+                    m = x1 + t * u
+                    L = np.linalg.norm(u)
+                    h1, h2 = t * L, (1 - t) * L
+                    z = np.linalg.norm(m - xp)
+                    z0 = _z0(h1, h2, a_orig[p]) if (h1 > 0 and h2 > 0) else 0.0
+                    f_rec[p] += fa * (z - z0) * (m - xp) / z
+    F = f_rp + rho * f_rec
+    fn = np.linalg.norm(F, axis=1)
+    f_max = max_step * r.min()
+    scale = np.where(fn > f_max, f_max / np.maximum(fn, 1e-300), 1.0)
+    Fc = F * scale[:, None]
+    iu = np.triu_indices(n, 1)
+    return {"x": x + Fc, "repulsion": np.linalg.norm(f_rp, axis=1).sum(),
+            "recover": np.linalg.norm(rho * f_rec, axis=1).sum(), "total": np.linalg.norm(Fc, axis=1).sum(),
+            "max_overlap": ov.max(initial=0.0), "overlap_pairs": int((ov[iu] > 0).sum())}
+
+
+@pytest.mark.parametrize("softshell,related_path,window", [(1.0, 5, 30.0), (1.2, 3, 36.0), (0.8, 0, 17.0)])
+def test_step_equals_plain_reference(softshell, related_path, window):
+    """The optimised step (Verlet list of runs, fused kernel) equals a brute-force numpy step to ~1e-12,
+    on a small, perturbed system with overlaps across the periodic boundary, stretched and compressed
+    springs and folded joints; also the logged strengths and overlap figures."""
+    cfg = Config({"seed": 21, "window": {"size": [window, window * 1.1, window * 0.95]},
+                  "fibers": {"count": 9, "length": 20.0, "radius": 2.0},
+                  "bending": {"kappa1": 5.0, "kappa2": 50.0},
+                  "packing": {"softshell": softshell, "related_path": related_path},
+                  "estimators": {"every": 0}})
+    system = random_walk(cfg)
+    rng = np.random.default_rng(4)
+    system.x += rng.normal(scale=0.25, size=system.x.shape)  # springs beyond ds, folded joints
+    p = cfg.packing
+    ref = reference_step(system.x.copy(), system.r, system.offsets, system.d_orig, system.a_orig, system.box,
+                         softshell=softshell, related_path=related_path, rho=p.rho, ds=p.spring_friction[0],
+                         de=p.spring_friction[1], as_deg=p.angle_friction_deg[0], ae_deg=p.angle_friction_deg[1],
+                         max_step=p.max_step)
+    assert ref["overlap_pairs"] > 10 and ref["recover"] > 0
+    pk = Packer(system, cfg)
+    rec = pk.step(1)
+    np.testing.assert_allclose(pk.system.x, ref["x"], rtol=0, atol=1e-12 * window)
+    for k in ("repulsion", "recover", "total", "max_overlap"):
+        assert getattr(rec, k) == pytest.approx(ref[k], rel=1e-11, abs=1e-12), k
+    assert rec.overlap_pairs == ref["overlap_pairs"]
+
+
+def test_overlap_now_and_shrink_match_brute_force():
+    cfg = _table1_small(every=0)
+    pk = Packer(random_walk(cfg), cfg)
+    pk.step(20)
+    s = pk.system
+    pairs = brute_force_pairs(s.x, s.box, 2 * s.r.max())
+    i, j = pairs[:, 0], pairs[:, 1]
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5))
+    i, j = i[keep], j[keep]
+    d = s.x[i] - s.x[j]
+    d -= s.box * np.floor(d / s.box + 0.5)
+    ov = s.r[i] + s.r[j] - np.sqrt((d * d).sum(1))
+    mo, cnt = pk.overlap_now()
+    assert mo == pytest.approx(ov.max(), rel=1e-12)
+    assert cnt == int((ov > 0).sum())
+    pk.end_step("shrink")
+    assert pk.overlap_now() == (0.0, 0)
+
+
+# ------------------------------------------------------------------------------------- neighbour list
+@pytest.mark.parametrize("window", [[26.0, 26.0, 26.0], [9.0, 40.0, 30.0], [12.0, 12.0, 60.0]])
+def test_verlet_list_covers_every_pair_once_and_ascending(window):
+    cfg = Config({"seed": 2, "window": {"size": window}, "fibers": {"count": 60, "length": 12.0, "radius": 1.0},
+                  "estimators": {"every": 0}})
+    s = random_walk(cfg)
+    rl = 2.6
+    lists = []
+    for par in (False, True):
+        vl = VerletList()
+        vl.build(s.x, s.box, s.offsets, s.fiber_id, 5, rl, par)
+        pr = vl.pairs()
+        lists.append(pr)
+        # each ball's partners strictly ascending, never itself or related
+        same = pr[:, 0] == np.roll(pr[:, 0], 1)
+        assert np.all(pr[1:, 1][same[1:]] > pr[:-1, 1][same[1:]])
+        assert not np.any((s.fiber_id[pr[:, 0]] == s.fiber_id[pr[:, 1]]) & (np.abs(pr[:, 0] - pr[:, 1]) <= 5))
+        bf = brute_force_pairs(s.x, s.box, rl)
+        rel = (s.fiber_id[bf[:, 0]] == s.fiber_id[bf[:, 1]]) & (np.abs(bf[:, 0] - bf[:, 1]) <= 5)
+        bf = bf[~rel]
+        want = set(map(tuple, bf.tolist())) | set(map(tuple, bf[:, ::-1].tolist()))
+        got = set(map(tuple, pr.tolist()))
+        assert want <= got
+        # extra entries are only run padding, a few and never inside rl
+        assert len(got - want) <= 0.05 * len(got)
+    assert np.array_equal(lists[0], lists[1])
+
+
+# ------------------------------------------------------------------------------ (d) accelerated relaxation
+def _brute_force_max_overlap(s, softshell=1.0, related_path=5):
+    pairs = brute_force_pairs(s.x, s.box, 2 * softshell * s.r.max())
+    if not len(pairs):
+        return 0.0, 0
+    i, j = pairs[:, 0], pairs[:, 1]
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= related_path))
+    i, j = i[keep], j[keep]
+    d = s.x[i] - s.x[j]
+    d -= s.box * np.floor(d / s.box + 0.5)
+    ov = softshell * (s.r[i] + s.r[j]) - np.sqrt((d * d).sum(1))
+    return float(ov.max(initial=0.0)), int((ov > 0).sum())
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_momentum_mode_meets_the_same_acceptance(seed):
+    """The opt-in accelerated mode (packing.momentum) converges by the paper's own criterion (summed net
+    force of the paper's step below the limit), passes the overlap acceptance, and after the end step no two
+    non-related balls overlap (brute force)."""
+    cfg = _table1_small(every=0).with_values({"seed": seed, "packing.momentum": 0.8})
+    pk = Packer(random_walk(cfg), cfg)
+    assert pk.run() == "converged"
+    assert pk.history.total[-1] < pk.stop_limit()
+    assert pk.last.max_overlap < cfg.packing.max_overlap * pk.system.r.min()
+    assert pk.finish() == "converged"
+    assert _brute_force_max_overlap(pk.system) == (0.0, 0)
+
+
+def test_momentum_mode_is_off_by_default_and_resumes_exactly(tmp_path):
+    assert Config().packing.momentum == 0.0
+    cfg = _table1_small(every=0).with_values({"packing.momentum": 0.8})
+    one = Packer(random_walk(cfg), cfg)
+    one.step(150)
+    first = Packer(random_walk(cfg), cfg)
+    first.step(60)
+    first.save(str(tmp_path / "m.npz"))
+    second = Packer.load(str(tmp_path / "m.npz"))
+    second.step(90)
+    assert second.system.x.tobytes() == one.system.x.tobytes()
+    assert digest(second) == digest(one)
+    # and it is a different scheme from the paper's
+    paper = Packer(random_walk(_table1_small(every=0)), _table1_small(every=0))
+    paper.step(150)
+    assert paper.system.x.tobytes() != one.system.x.tobytes()

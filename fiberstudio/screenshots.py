@@ -6,8 +6,12 @@ packed scenes, the force-biased packing of the paper's Table I systems (`engine.
 ``finish()``, the same as ``fiberstudio pack``). ``tests/test_screenshots.py`` renders the same scenes again and
 compares them with the committed images.
 
-If the packer is not importable, the packed scenes are skipped (reported on stderr) and only the random-walk
-scenes are written.
+The "Fig. 5-like" gallery (`GALLERY_NAME`) is one image of `GALLERY_GRID` tiles of `TILE` pixels, one packed
+hardcore system per `GalleryTile` (window 100^3, kappa1 = 10, kappa2 = 100, r = 5, varying aspect ratio, volume
+fraction and beta), each labelled with its parameters and the achieved (voxel) volume fraction.
+
+If the packer is not importable, the packed scenes and the gallery are skipped (reported on stderr) and only
+the random-walk scenes are written.
 """
 
 from __future__ import annotations
@@ -58,6 +62,98 @@ SHOTS: tuple[Shot, ...] = (
     Shot("table1-beta1-packed-radius", "table1-beta1", True, {"color_by": "radius", "mode": "wrapped"},
          "Table I, beta = 1, packed: radii after the shrink end step"),
 )
+
+
+GALLERY_NAME = "fig5-gallery"
+#: tile size (width, height) and grid (rows, columns) of the gallery
+TILE = (400, 400)
+GALLERY_GRID = (2, 3)
+GALLERY_RADIUS = 5.0
+
+
+@dataclass(frozen=True)
+class GalleryTile:
+    """One packed system of the gallery: aspect ratio chi = l / (2 r) + 1, beta, target volume fraction, seed."""
+
+    chi: float
+    beta: float
+    volume_fraction: float
+    seed: int = 1
+    color_by: str = "fiber"
+
+
+# every tile converges (accepted, then shrunk) in well under a second with the default packing parameters
+GALLERY: tuple[GalleryTile, ...] = (
+    GalleryTile(3, 1.0, 0.40, seed=3),
+    GalleryTile(6, 1.0, 0.35),
+    GalleryTile(11, 1.0, 0.30),
+    GalleryTile(6, 0.1, 0.40, color_by="orientation"),
+    GalleryTile(6, 10.0, 0.40, color_by="orientation"),
+    GalleryTile(11, 0.1, 0.35, color_by="orientation"),
+)
+
+
+def gallery_config(tile: GalleryTile) -> Any:
+    """The `engine.config.Config` of one gallery tile (l = 2 r (chi - 1), estimators only at start and end)."""
+    from engine.config import Config
+
+    return Config({
+        "seed": tile.seed,
+        "window": {"size": [100.0, 100.0, 100.0]},
+        "fibers": {"volume_fraction": tile.volume_fraction, "length": 2.0 * GALLERY_RADIUS * (tile.chi - 1.0),
+                   "radius": GALLERY_RADIUS},
+        "orientation": {"beta": tile.beta},
+        "bending": {"kappa1": 10.0, "kappa2": 100.0},
+        "estimators": {"every": 0},
+    })
+
+
+def build_gallery_system(tile: GalleryTile) -> tuple[FiberSystem, str, float]:
+    """Random walk, packing and end step of one tile: ``(system, status, achieved voxel volume fraction)``."""
+    from engine.packer import Packer
+    from engine.randomwalk import random_walk
+
+    cfg = gallery_config(tile)
+    packer = Packer(random_walk(cfg), cfg)
+    packer.run()
+    status = packer.finish()
+    return packer.system, status, float(packer.history.records[-1]["volume_fraction"])
+
+
+def _label(img: np.ndarray, lines: list[str]) -> np.ndarray:
+    from PIL import Image, ImageDraw, ImageFont
+
+    im = Image.fromarray(img)
+    draw = ImageDraw.Draw(im)
+    font = ImageFont.load_default(size=15)
+    width = max(draw.textlength(text, font=font) for text in lines)
+    draw.rectangle((0, 0, int(width) + 14, 19 * len(lines) + 8), fill=(255, 255, 255))
+    y = 5
+    for text in lines:
+        draw.text((7, y), text, fill=(20, 20, 20), font=font)
+        y += 19
+    return np.asarray(im, dtype=np.uint8)
+
+
+def render_gallery(tiles: tuple[GalleryTile, ...] = GALLERY, tile_size: tuple[int, int] = TILE,
+                   grid: tuple[int, int] = GALLERY_GRID) -> np.ndarray:
+    """Pack and render every tile off-screen and assemble the labelled grid; returns the (h, w, 3) uint8 image."""
+    from fiberstudio.render import render_image
+
+    rows, cols = grid
+    w, h = tile_size
+    out = np.full((rows * h, cols * w, 3), 255, dtype=np.uint8)
+    for k, tile in enumerate(tiles[: rows * cols]):
+        system, status, vf = build_gallery_system(tile)
+        img = render_image(system, size=(w, h), color_by=tile.color_by, mode="wrapped")
+        img = _label(img, [f"chi = {tile.chi:g}, beta = {tile.beta:g}, {system.n_fibers} fibers",
+                           f"target {100 * tile.volume_fraction:.0f} %, achieved {100 * vf:.1f} %"
+                           + ("" if status == "converged" else f" ({status})")])
+        i, j = divmod(k, cols)
+        out[i * h:(i + 1) * h, j * w:(j + 1) * w] = img
+    out[:, ::w][:, 1:] = 160  # thin grey separators between the tiles
+    out[::h][1:] = 160
+    return out
 
 
 def packer_available() -> bool:
@@ -120,12 +216,13 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shots = [s for s in SHOTS if not args.only or s.name in args.only]
-    unknown = set(args.only or ()) - {s.name for s in SHOTS}
+    unknown = set(args.only or ()) - {s.name for s in SHOTS} - {GALLERY_NAME}
     if unknown:
         print(f"error: only: unknown shot(s) {', '.join(sorted(unknown))}", file=sys.stderr)
         return 2
     can_pack = packer_available()
-    if not can_pack and any(s.packed for s in shots):
+    gallery = not args.only or GALLERY_NAME in args.only
+    if not can_pack and (gallery or any(s.packed for s in shots)):
         print("note: engine.packer is not available; packed scenes skipped", file=sys.stderr)
     cache = SystemCache()
     for shot in shots:
@@ -135,6 +232,10 @@ def main(argv: list[str] | None = None) -> int:
         img = render_shot(shot, cache)
         path = write_png(img, out / f"{shot.name}.png")
         print(f"wrote {path} ({time.perf_counter() - t0:.1f} s): {shot.description}")
+    if gallery and can_pack and not args.no_packed:
+        t0 = time.perf_counter()
+        path = write_png(render_gallery(), out / f"{GALLERY_NAME}.png")
+        print(f"wrote {path} ({time.perf_counter() - t0:.1f} s): Fig. 5-like gallery of packed systems")
     return 0
 
 

@@ -57,7 +57,34 @@ def test_screenshot_matches_reference(shot, cache, tmp_path):
     assert np.isfinite(error)
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not ss.packer_available(), reason="engine.packer not available")
+def test_gallery_matches_reference(tmp_path):
+    ref_path = REF / f"{ss.GALLERY_NAME}.png"
+    if not ref_path.exists():
+        pytest.fail(f"missing reference {ref_path}; run `python -m fiberstudio.screenshots`")
+    img = ss.render_gallery()
+    ref = pv.read(ref_path)
+    w, h, _ = ref.dimensions
+    rows, cols = ss.GALLERY_GRID
+    assert img.shape == (h, w, 3) == (rows * ss.TILE[1], cols * ss.TILE[0], 3)
+    error = pv.compare_images(img, ref, use_vtk=False)
+    if error > THRESHOLD:
+        from fiberstudio.render import write_png
+
+        out = write_png(img, tmp_path / f"{ss.GALLERY_NAME}.png")
+        pytest.fail(f"{ss.GALLERY_NAME}: image error {error:.3f} > {THRESHOLD} (new render in {out})")
+    assert np.isfinite(error)
+
+
+def test_gallery_configs():
+    assert len(ss.GALLERY) == ss.GALLERY_GRID[0] * ss.GALLERY_GRID[1]
+    for tile in ss.GALLERY:
+        cfg = ss.gallery_config(tile)
+        assert cfg.bending.kappa1 == 10.0 and cfg.bending.kappa2 == 100.0 and cfg.estimators.every == 0
+
+
 def test_shot_names_unique():
-    names = [s.name for s in ss.SHOTS]
+    names = [s.name for s in ss.SHOTS] + [ss.GALLERY_NAME]
     assert len(names) == len(set(names))
     assert any(not s.packed for s in ss.SHOTS)

@@ -1,0 +1,95 @@
+"""``fiberstudio reproduce NAME -o OUT``: the paper's tables and figures, measured (docs/reproduction.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+HELP = "reproduce the paper's Table I and Figs. 1, 6-10 (tables as Markdown/CSV, figures as PNG/SVG)"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from fiberstudio.reproduce import NAMES
+    from fiberstudio.reproduce.protocols import PROTOCOLS
+
+    p = subparsers.add_parser("reproduce", help=HELP, description=HELP + ".")
+    p.add_argument("name", choices=NAMES + ("all", "run"), metavar="NAME",
+                   help="one of " + ", ".join(NAMES) + ", all; or 'run' to pack one preset with a protocol")
+    p.add_argument("-o", "--out", required=True, help="output folder (OUT/<name>/ is created)")
+    p.add_argument("--quick", action="store_true", help="a reduced version (the one the tests run)")
+    p.add_argument("--seeds", type=int, metavar="N", help="table1/fig6: number of seeds (1..N)")
+    p.add_argument("--protocols", metavar="LIST",
+                   help="fig7/fig8/fig10: comma-separated protocols (" + ", ".join(PROTOCOLS) + ")")
+    p.add_argument("--preset", help="for 'run': the preset to pack")
+    p.add_argument("--protocol", default="paper", help="for 'run': the protocol (default paper)")
+    p.add_argument("--seed", type=int, help="for 'run': override the seed")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="for 'run': override a config key of the preset (dotted); repeatable")
+    p.add_argument("--threads", type=int, help="numba threads")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from engine.errors import ConfigError
+    from fiberstudio.cli import UsageError, _set_threads
+    from fiberstudio.reproduce import NAMES, module
+    from fiberstudio.reproduce.protocols import PROTOCOLS
+
+    _set_threads(args.threads)
+    protos = None
+    if args.protocols:
+        protos = tuple(t.strip() for t in args.protocols.split(",") if t.strip())
+        for t in protos:
+            if t not in PROTOCOLS:
+                raise ConfigError("protocols", t, "unknown protocol; one of " + ", ".join(PROTOCOLS))
+    if args.seeds is not None and args.seeds < 1:
+        raise UsageError("seeds", f"must be >= 1 (got {args.seeds})")
+    if args.name == "run":
+        return _run_one(args)
+    names = NAMES if args.name == "all" else (args.name,)
+    done = set()
+    for name in names:
+        mod = module(name)
+        if mod.__name__ in done:  # fig6 and fig9 come from the same runs
+            continue
+        done.add(mod.__name__)
+        kw = {"quick": args.quick, "quiet": args.quiet}
+        if args.seeds and name in ("table1", "fig6", "fig9"):
+            kw["seeds"] = tuple(range(1, args.seeds + 1))
+        if protos and name in ("fig7", "fig8", "fig10"):
+            kw["protocols"] = protos
+        t0 = time.perf_counter()
+        res = mod.run(args.out, **kw)
+        print(f"{name}: done in {time.perf_counter() - t0:.1f} s -> {args.out}/{mod.__name__.rsplit('.', 1)[1]}")
+        for line in res.get("lines", []):
+            print("  " + line)
+    return 0
+
+
+def _run_one(args: argparse.Namespace) -> int:
+    from engine.presets import preset
+    from fiberstudio.cli import UsageError, _print_report
+    from fiberstudio.pack import exit_code
+    from fiberstudio.reproduce.protocols import protocol, run_protocol
+
+    if not args.preset:
+        raise UsageError("preset", "'reproduce run' needs --preset NAME")
+    cfg = preset(args.preset)
+    if args.set:
+        from engine.config import apply_overrides
+
+        cfg = apply_overrides(cfg, args.set)
+    if args.seed is not None:
+        cfg = cfg.with_values({"seed": args.seed})
+    proto = protocol(args.protocol)
+    res = run_protocol(cfg, proto, args.out, keep_state=True)
+    _print_report(res.report, res.out)
+    chk = res.report["independent_check"]
+    for k, v in chk.items():
+        print(f"independent check ({k}): max overlap {v['max_overlap']:.3g}, {v['overlap_pairs']} pairs")
+    rounds = res.report["protocol"]["rounds_run"]
+    print(f"protocol {proto.name}: " + ", ".join(
+        f"{r['name']} {r['steps']} steps{' (converged)' if r['converged'] else ''}" for r in rounds), file=sys.stdout)
+    return exit_code(res.status)

@@ -1,0 +1,146 @@
+"""``fiberstudio reproduce table1 --quick`` and ``reproduce fig7 --quick`` against the paper's numbers.
+
+Each band below says why it is as wide as it is. The quick versions run one
+seed (seed 1), so the bands must hold for a single realization of 100 fibers,
+not only for a mean; docs/reproduction.md has the multi-seed numbers.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from fiberstudio.cli import main
+
+pytestmark = pytest.mark.slow
+
+# Table I of the paper (SPEC 6)
+PAPER = {
+    0.1: {"volume_fraction": 0.4394, "length": 50.66, "radius": 4.99, "kappa1": 9.91, "kappa2": 96.32, "beta": 0.134},
+    1.0: {"volume_fraction": 0.4390, "length": 50.75, "radius": 4.98, "kappa1": 8.21, "kappa2": 80.95, "beta": 0.87},
+    10.0: {"volume_fraction": 0.4410, "length": 50.90, "radius": 4.98, "kappa1": 8.03, "kappa2": 82.39, "beta": 5.6},
+}
+REQUESTED_VF = 0.44483
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        for k, v in list(r.items()):
+            try:
+                r[k] = float(v)
+            except (TypeError, ValueError):
+                pass
+    return rows
+
+
+@pytest.fixture(scope="module")
+def table1(tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "table1", "--quick", "--quiet", "-o", str(out)]) == 0
+    rows = _rows(out / "table1" / "runs.csv")
+    return {"out": out / "table1", "rows": {(r["protocol"], r["beta_requested"]): r for r in rows}}
+
+
+@pytest.fixture(scope="module")
+def fig7(tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("reproduce7")
+    assert main(["reproduce", "fig7", "--quick", "--quiet", "-o", str(out)]) == 0
+    return {"out": out / "fig7", "json": json.loads((out / "fig7" / "fig7.json").read_text()),
+            "runs": _rows(out / "fig7" / "fig7_runs.csv")}
+
+
+def test_table1_outputs_written(table1):
+    d = table1["out"]
+    for name in ("table1.md", "table1.csv", "table1_protocols.md", "table1_protocols.csv", "runs.csv"):
+        assert (d / name).stat().st_size > 0, name
+    md = (d / "table1.md").read_text()
+    assert "beta = 10 + orientation force" in md  # the fourth column
+    reports = list((d / "runs").glob("*/report.json"))
+    assert len(reports) == len(table1["rows"])
+    rep = json.loads(reports[0].read_text())
+    assert {"status", "steps", "requested", "initial", "final", "protocol", "independent_check"} <= set(rep)
+
+
+@pytest.mark.parametrize("beta", [0.1, 1.0, 10.0])
+def test_table1_paper_model(table1, beta):
+    r = table1["rows"][("paper", beta)]
+    p = PAPER[beta]
+    # The paper's model must give an accepted hardcore packing of the Table I system.
+    assert r["status"] == "converged"
+    # Independent KD-tree check after the shrink end step: no overlapping non-related pair at all.
+    assert r["independent_max_overlap_rp5"] == 0.0 and r["independent_overlap_pairs_rp5"] == 0
+    # Density: the paper got 43.90-44.10 % for 44.48 % requested. Ours is 0.4-1.6 points lower over seeds 1-5
+    # (the fibers shorten by up to 1.5 % where the paper's got longer, docs/reproduction.md);
+    # band: paper -2 .. +0.6 points.
+    assert p["volume_fraction"] - 0.02 <= r["volume_fraction"] <= p["volume_fraction"] + 0.006
+    # Length: the paper's fibers got 1.3-1.8 % longer, ours come out within -1.5 % .. +1 % of 50; band 49 .. 51.5.
+    assert 49.0 <= r["length"] <= 51.5
+    # Radius: the shrink end step removes at most 0.05 r_min; the paper's 4.98-4.99 and ours both sit in 4.95 .. 5.
+    assert 4.95 <= r["radius"] <= 5.0
+    # beta-hat: the MLE from 100 chords has a relative sd of about 15-20 % (the sd over seeds is 0.02 / 0.2 / 0.7),
+    # so the band is the paper's value -35 % .. +45 % (beta = 1 comes out 1.0-1.3 for our seeds vs 0.87).
+    assert 0.65 * p["beta"] <= r["beta"] <= 1.45 * p["beta"]
+    # kappa1-hat: paper 8.0-9.9; ours 6.5-9.5 with an sd over seeds of 0.8-1.6: band 5 .. 12.
+    assert 5.0 <= r["kappa1"] <= 12.0
+    # kappa2-hat: the known gap. The paper's model as SPEC fixes it (related_path 5) gives 40-60, not 81-96,
+    # because the first steps fold a few joints into hairpins that are never undone (docs/reproduction.md).
+    # The band documents that gap: from below the worst of seeds 1-5 (25) up to the paper's value + 10 %, so that
+    # a fix of the hairpins in the engine (docs/reproduction.md, engine change 1) does not fail this test.
+    assert 20.0 <= r["kappa2"] <= 1.1 * p["kappa2"]
+
+
+@pytest.mark.parametrize("beta", [0.1, 1.0, 10.0])
+def test_table1_bending_held_closer(table1, beta):
+    r = table1["rows"][("bending", beta)]
+    assert r["status"] == "converged"
+    assert r["independent_max_overlap_rp5"] == 0.0
+    # The issue's target: final kappa2-hat >= 90 for the Table I runs (paper 81-96).
+    assert r["kappa2"] >= 90.0
+    # It must not buy that with density: within the paper's distance to the request (0.6 points) of 44.48 %.
+    assert abs(r["volume_fraction"] - REQUESTED_VF) <= 0.006
+    # Length within 3 % of 50 (the paper's fibers: +1.3-1.8 %), radius as above.
+    assert 48.5 <= r["length"] <= 51.5 and 4.95 <= r["radius"] <= 5.0
+
+
+def test_table1_orientation_force(table1):
+    r = table1["rows"][("orient", 10.0)]
+    p = PAPER[10.0]
+    assert r["status"] == "converged"
+    assert r["independent_max_overlap_rp5"] == 0.0
+    # The issue's target: beta-hat stays at 9 or more for beta = 10 (the paper got 5.6).
+    assert r["beta"] >= 9.0
+    # Density at least as close to the request as the paper's (|44.10 - 44.48| = 0.38 points).
+    assert abs(r["volume_fraction"] - REQUESTED_VF) <= abs(p["volume_fraction"] - REQUESTED_VF) + 1e-9
+    # kappa2 at least as close to 100 as the paper's 82.39.
+    assert r["kappa2"] >= p["kappa2"]
+    # kappa1 is NOT as close as the paper's 8.03 (holding the girdle makes the fibers bend around each
+    # other, docs/reproduction.md); the band only guards against a collapse: >= 4.
+    assert r["kappa1"] >= 4.0
+
+
+def test_fig7_quick(fig7):
+    d = fig7["out"]
+    for name in ("fig7.png", "fig7.svg", "fig7.md", "fig7.csv", "fig7_runs.csv"):
+        assert (d / name).stat().st_size > 0, name
+    pts = fig7["json"]["points"]
+    pt = next(p for p in pts if p["beta"] == 0.1 and p["aspect_ratio"] == 9)
+    best = pt["best"]
+    assert best is not None and best["accepted"]
+    # The issue's target for the quick point: at or above 70 % (the paper's maximum is 72.0075 %),
+    # measured on the voxel image after the end step.
+    assert best["vf_final"] >= 0.70
+    # Zero overlap by the independent KD-tree check, for the SPEC relation and for the protocol's own (stricter) one.
+    assert best["indep_max_overlap_rp5"] == 0.0 and best["indep_pairs_rp5"] == 0
+    assert best["indep_max_overlap_own"] == 0.0 and best["indep_pairs_own"] == 0
+    # The structure survives: aspect ratio within 5 % of 9 (shrink and length changes), beta-hat near 0.1.
+    assert abs(best["aspect_ratio_final"] - 9.0) <= 0.45
+    assert 0.07 <= best["beta_hat"] <= 0.2
+    assert math.isfinite(best["kappa2"])
+    # every sub-run wrote its report.json
+    assert all((Path(r["dir"]) / "report.json").exists() for r in fig7["runs"])

@@ -15,9 +15,10 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from engine.errors import ConfigError
 
@@ -150,18 +151,28 @@ SCHEMA: tuple[Field, ...] = (
           "Softshell ratio s: overlap is s(r_p + r_q) - d; s < 1 allows partial overlap, s > 1 keeps a gap.",
           lo=0.0, lo_open=True, hi=10.0),
     Field("packing.orientation_force", "float", 0.0,
-          "Beyond the paper: weight of a force on the fiber ends pulling the chord back toward its main orientation (0 = off).",
+          "Beyond the paper: weight of a force on the fiber ends pulling the chord back toward its main orientation "
+          "(0 = off).",
           lo=0.0, hi=10.0),
     Field("packing.orientation_friction_deg", "pair", [0.5, 2.0],
           "Friction break points of the orientation force, as chord angle deviations in degrees.",
           unit="deg", lo=0.0, hi=180.0),
+    Field("packing.orientation_mode", "str", "direction",
+          "What the orientation force holds: the main orientation itself (direction), or only its angle to the "
+          "orientation axis, leaving the fiber free to turn about the axis (polar).",
+          choices=("direction", "polar")),
+    Field("packing.translation_gain", "float", 0.0,
+          "Beyond the paper (opt-in): each fiber also moves by this multiple of its balls' mean displacement of the "
+          "step, so a pushed fiber moves away as a whole instead of bending at the contact (0 = the paper's scheme).",
+          lo=0.0, hi=100.0),
     Field("packing.momentum", "float", 0.0,
           "Beyond the paper (opt-in): accelerated relaxation, each ball keeps this fraction of its last move while "
           "the force does not oppose it (0 = the paper's scheme; same stop and acceptance tests).",
           lo=0.0, hi=0.99),
     # estimators
     Field("estimators.every", "int", 10,
-          "Record the estimators every this many steps (force strengths are recorded every step); 0 = only at the start and end.",
+          "Record the estimators every this many steps (force strengths are recorded every step); "
+          "0 = only at the start and end.",
           lo=0, hi=100_000_000),
     Field("estimators.voxel_size", "float", 0.0,
           "Voxel side for the measured volume fraction; 0 picks the smallest radius / 5 (at most 256^3 voxels).",
@@ -380,7 +391,8 @@ def _cross_checks(d: dict) -> None:
         if w < 2.0 * reach:
             raise ConfigError(
                 "window.size", d["window"]["size"],
-                f"side {ax} = {_fmt(w)} is below twice the interaction distance 2 x softshell x 2 r_max = {_fmt(2*reach)}")
+                f"side {ax} = {_fmt(w)} is below twice the interaction distance "
+                f"2 x softshell x 2 r_max = {_fmt(2*reach)}")
 
 
 def max_radius_bound(radius: float | dict) -> float:
@@ -476,7 +488,7 @@ class Config:
         """Return a deep copy of the normalized nested dict."""
         return copy.deepcopy(self._data)
 
-    def copy(self) -> "Config":
+    def copy(self) -> Config:
         return Config(self.to_dict())
 
     def get(self, key: str) -> Any:
@@ -485,7 +497,7 @@ class Config:
             raise ConfigError(key, None, "unknown key")
         return copy.deepcopy(_get_dotted(self._data, key))
 
-    def with_values(self, values: dict[str, Any]) -> "Config":
+    def with_values(self, values: dict[str, Any]) -> Config:
         """Return a new config with dotted keys replaced (validated)."""
         d = self.to_dict()
         for k, v in values.items():

@@ -45,9 +45,14 @@ def angle_z0(h1: float, h2: float, alpha0: float) -> float:
     """
     if alpha0 >= math.pi:
         return 0.0
+    return z0_from_cot(h1, h2, math.cos(alpha0) / math.sin(alpha0))
+
+
+@njit(nogil=True, cache=True)
+def z0_from_cot(h1: float, h2: float, c: float) -> float:
+    """:func:`angle_z0` given ``c = cot(alpha0)``: the stable positive root of ``z0^2 - c S z0 - P = 0``."""
     S = h1 + h2
     P = h1 * h2
-    c = math.cos(alpha0) / math.sin(alpha0)
     disc = c * c * S * S + 4.0 * P
     if disc < 0.0:
         disc = 0.0
@@ -58,6 +63,52 @@ def angle_z0(h1: float, h2: float, alpha0: float) -> float:
             return 0.0
         return 2.0 * P / den
     return 0.5 * (c * S + q)
+
+
+@njit(nogil=True, cache=True)
+def angle_pull(px: float, py: float, pz: float, x1x: float, x1y: float, x1z: float,
+               x2x: float, x2y: float, x2z: float, alpha0: float, c: float) -> tuple:
+    """Displacement ``T - x`` that puts the joint ``(x1, x, x2)`` back at the angle ``alpha0`` (SPEC 3.4).
+
+    ``c = cot(alpha0)``. When the foot ``m`` of the perpendicular from ``x``
+    onto the line ``x1 x2`` lies inside the segment, the target ``T`` is the
+    point at the height :func:`angle_z0` above ``m`` on the ray from ``m``
+    through ``x``; the returned vector is SPEC's ``(z - z0) (m - x)/|m - x|``.
+
+    When ``m`` lies outside the segment (possible only for a fold sharper than
+    90 deg) the equation of :func:`angle_z0` has no solution on that ray and
+    moving toward the line would close the joint further. The target is then
+    the apex of the isosceles triangle on the current chord with apex angle
+    ``alpha0``: the point at height ``(L/2) cot(alpha0/2)`` above the chord's
+    midpoint, on the side of ``x``. Both targets have the angle ``alpha0``
+    exactly. A ball on the line (``z = 0``) or a degenerate chord gets no pull.
+    """
+    ux, uy, uz = x2x - x1x, x2y - x1y, x2z - x1z
+    L2 = ux * ux + uy * uy + uz * uz
+    if L2 <= 0.0:
+        return 0.0, 0.0, 0.0
+    t = ((px - x1x) * ux + (py - x1y) * uy + (pz - x1z) * uz) / L2
+    mx = x1x + t * ux
+    my = x1y + t * uy
+    mz = x1z + t * uz
+    wx, wy, wz = mx - px, my - py, mz - pz
+    z = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if z <= 0.0:
+        return 0.0, 0.0, 0.0
+    L = math.sqrt(L2)
+    h1 = t * L
+    h2 = (1.0 - t) * L
+    if h1 > 0.0 and h2 > 0.0:
+        z0 = z0_from_cot(h1, h2, c) if alpha0 < math.pi else 0.0
+        w = (z - z0) / z
+        return w * wx, w * wy, w * wz
+    # sharp fold: apex of the isosceles triangle on the chord
+    half = 0.5 * alpha0
+    zs = 0.0
+    if half < 0.5 * math.pi:
+        zs = 0.5 * L * math.cos(half) / math.sin(half)
+    s = zs / z  # (x - m) / z is the unit normal toward x
+    return ((x1x + 0.5 * ux) - px - s * wx, (x1y + 0.5 * uy) - py - s * wy, (x1z + 0.5 * uz) - pz - s * wz)
 
 
 @njit(nogil=True, cache=True)
@@ -212,97 +263,12 @@ def _recover_one(x: np.ndarray, p: int, a: int, b: int, d_orig: np.ndarray, a_or
         alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax_ * bx_ + ay_ * by_ + az_ * bz_)
         fa = friction(alpha0 - alpha, as_, ae)
         if fa > 0.0:
-            ux, uy, uz = x2x - x1x, x2y - x1y, x2z - x1z
-            L2 = ux * ux + uy * uy + uz * uz
-            if L2 > 0.0:
-                t = ((px - x1x) * ux + (py - x1y) * uy + (pz - x1z) * uz) / L2
-                mx = x1x + t * ux
-                my = x1y + t * uy
-                mz = x1z + t * uz
-                L = math.sqrt(L2)
-                h1 = t * L  # signed: the relation atan(h1/z) + atan(h2/z) = alpha holds with signs
-                h2 = (1.0 - t) * L
-                wx, wy, wz = mx - px, my - py, mz - pz
-                z = math.sqrt(wx * wx + wy * wy + wz * wz)
-                if z > 0.0:
-                    if h1 > 0.0 and h2 > 0.0:
-                        z0 = angle_z0(h1, h2, alpha0)
-                    else:
-                        z0 = 0.0  # foot outside the segment (a sharp fold): straighten onto the line
-                    w = fa * (z - z0) / z
-                    fx += w * wx
-                    fy += w * wy
-                    fz += w * wz
+            c = math.cos(alpha0) / math.sin(alpha0) if alpha0 < math.pi else 0.0
+            gx, gy, gz = angle_pull(px, py, pz, x1x, x1y, x1z, x2x, x2y, x2z, alpha0, c)
+            fx += fa * gx
+            fy += fa * gy
+            fz += fa * gz
     return fx, fy, fz
-
-
-@njit(nogil=True, cache=True, parallel=True)
-def orientation_rotations(x: np.ndarray, offsets: np.ndarray, mu0: np.ndarray, os_: float, oe: float,
-                          weight: float, rot: np.ndarray, centre: np.ndarray) -> None:
-    """Per-fiber rotation (minus identity) pulling the chord back toward ``mu0`` (SPEC 3.7, opt-in).
-
-    The rotation about the fiber's centre of mass turns the chord by
-    ``weight * f(theta; os, oe) * theta`` toward ``mu0`` (axially: toward
-    whichever of ``mu0``, ``-mu0`` is nearer). Its largest displacements are
-    at the fiber ends.
-    """
-    nf = offsets.shape[0] - 1
-    for f in prange(nf):
-        a = offsets[f]
-        b = offsets[f + 1]
-        for i in range(3):
-            centre[f, i] = 0.0
-            for j in range(3):
-                rot[f, i, j] = 0.0
-        if b - a < 2:
-            continue
-        for i in range(a, b):
-            centre[f, 0] += x[i, 0]
-            centre[f, 1] += x[i, 1]
-            centre[f, 2] += x[i, 2]
-        inv = 1.0 / (b - a)
-        centre[f, 0] *= inv
-        centre[f, 1] *= inv
-        centre[f, 2] *= inv
-        cx = x[b - 1, 0] - x[a, 0]
-        cy = x[b - 1, 1] - x[a, 1]
-        cz = x[b - 1, 2] - x[a, 2]
-        n = math.sqrt(cx * cx + cy * cy + cz * cz)
-        if n == 0.0:
-            continue
-        cx /= n
-        cy /= n
-        cz /= n
-        tx, ty, tz = mu0[f, 0], mu0[f, 1], mu0[f, 2]
-        dot = cx * tx + cy * ty + cz * tz
-        if dot < 0.0:
-            tx, ty, tz, dot = -tx, -ty, -tz, -dot
-        kx = cy * tz - cz * ty
-        ky = cz * tx - cx * tz
-        kz = cx * ty - cy * tx
-        s = math.sqrt(kx * kx + ky * ky + kz * kz)
-        if s < 1e-15:
-            continue
-        theta = math.atan2(s, dot)
-        g = weight * friction(theta, os_, oe)
-        if g <= 0.0:
-            continue
-        ang = g * theta
-        kx /= s
-        ky /= s
-        kz /= s
-        sa = math.sin(ang)
-        omc = 1.0 - math.cos(ang)
-        # R - I = sin K + (1 - cos) K^2
-        rot[f, 0, 0] = omc * (kx * kx - 1.0)
-        rot[f, 0, 1] = -sa * kz + omc * kx * ky
-        rot[f, 0, 2] = sa * ky + omc * kx * kz
-        rot[f, 1, 0] = sa * kz + omc * kx * ky
-        rot[f, 1, 1] = omc * (ky * ky - 1.0)
-        rot[f, 1, 2] = -sa * kx + omc * ky * kz
-        rot[f, 2, 0] = -sa * ky + omc * kx * kz
-        rot[f, 2, 1] = sa * kx + omc * ky * kz
-        rot[f, 2, 2] = omc * (kz * kz - 1.0)
 
 
 @njit(nogil=True, cache=True, parallel=True)
@@ -540,39 +506,10 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
             alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax_ * bx_ + ay_ * by_ + az_ * bz_)
             fang = friction(alpha0 - alpha, as_, ae)
             if fang > 0.0:
-                ux, uy, uz = x2x - x1x, x2y - x1y, x2z - x1z
-                L2 = ux * ux + uy * uy + uz * uz
-                if L2 > 0.0:
-                    t = ((px - x1x) * ux + (py - x1y) * uy + (pz - x1z) * uz) / L2
-                    mx = x1x + t * ux
-                    my = x1y + t * uy
-                    mz = x1z + t * uz
-                    L = math.sqrt(L2)
-                    h1 = t * L
-                    h2 = (1.0 - t) * L
-                    wx, wy, wz = mx - px, my - py, mz - pz
-                    z = math.sqrt(wx * wx + wy * wy + wz * wz)
-                    if z > 0.0:
-                        z0 = 0.0
-                        if h1 > 0.0 and h2 > 0.0 and alpha0 < math.pi:
-                            # angle_z0(h1, h2, alpha0) with cot(alpha0) taken from the table
-                            S = h1 + h2
-                            P = h1 * h2
-                            c = cot_a[p]
-                            disc = c * c * S * S + 4.0 * P
-                            if disc < 0.0:
-                                disc = 0.0
-                            qq = math.sqrt(disc)
-                            if c <= 0.0:
-                                den = qq - c * S
-                                if den > 0.0:
-                                    z0 = 2.0 * P / den
-                            else:
-                                z0 = 0.5 * (c * S + qq)
-                        w = fang * (z - z0) / z
-                        rx += w * wx
-                        ry += w * wy
-                        rz += w * wz
+                gx, gy, gz = angle_pull(px, py, pz, x1x, x1y, x1z, x2x, x2y, x2z, alpha0, cot_a[p])
+                rx += fang * gx
+                ry += fang * gy
+                rz += fang * gz
         if use_orient:
             ox = px - centre[f, 0]
             oy = py - centre[f, 1]
@@ -763,71 +700,6 @@ def overlaps_ser(x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out
     """Overlaps over the Verlet list (blocks in order); the same bits as :func:`overlaps_par`."""
     for bk in range(part.shape[0]):
         _overlap_block(bk, x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, ov_out, part)
-
-
-@njit(nogil=True, cache=True)
-def _orient_one(f, x, offsets, mu0, os_, oe, weight, rot, centre):
-    a = offsets[f]
-    b = offsets[f + 1]
-    for i in range(3):
-        centre[f, i] = 0.0
-        for j in range(3):
-            rot[f, i, j] = 0.0
-    if b - a < 2:
-        return
-    for i in range(a, b):
-        centre[f, 0] += x[i, 0]
-        centre[f, 1] += x[i, 1]
-        centre[f, 2] += x[i, 2]
-    inv = 1.0 / (b - a)
-    centre[f, 0] *= inv
-    centre[f, 1] *= inv
-    centre[f, 2] *= inv
-    cx = x[b - 1, 0] - x[a, 0]
-    cy = x[b - 1, 1] - x[a, 1]
-    cz = x[b - 1, 2] - x[a, 2]
-    n = math.sqrt(cx * cx + cy * cy + cz * cz)
-    if n == 0.0:
-        return
-    cx /= n
-    cy /= n
-    cz /= n
-    tx, ty, tz = mu0[f, 0], mu0[f, 1], mu0[f, 2]
-    dot = cx * tx + cy * ty + cz * tz
-    if dot < 0.0:
-        tx, ty, tz, dot = -tx, -ty, -tz, -dot
-    kx = cy * tz - cz * ty
-    ky = cz * tx - cx * tz
-    kz = cx * ty - cy * tx
-    s = math.sqrt(kx * kx + ky * ky + kz * kz)
-    if s < 1e-15:
-        return
-    theta = math.atan2(s, dot)
-    g = weight * friction(theta, os_, oe)
-    if g <= 0.0:
-        return
-    ang = g * theta
-    kx /= s
-    ky /= s
-    kz /= s
-    sa = math.sin(ang)
-    omc = 1.0 - math.cos(ang)
-    rot[f, 0, 0] = omc * (kx * kx - 1.0)
-    rot[f, 0, 1] = -sa * kz + omc * kx * ky
-    rot[f, 0, 2] = sa * ky + omc * kx * kz
-    rot[f, 1, 0] = sa * kz + omc * kx * ky
-    rot[f, 1, 1] = omc * (ky * ky - 1.0)
-    rot[f, 1, 2] = -sa * kx + omc * ky * kz
-    rot[f, 2, 0] = -sa * ky + omc * kx * kz
-    rot[f, 2, 1] = sa * kx + omc * ky * kz
-    rot[f, 2, 2] = omc * (kz * kz - 1.0)
-
-
-@njit(nogil=True, cache=True)
-def orientation_rotations_ser(x, offsets, mu0, os_, oe, weight, rot, centre):
-    """Serial twin of :func:`orientation_rotations` (the same bits)."""
-    for f in range(offsets.shape[0] - 1):
-        _orient_one(f, x, offsets, mu0, os_, oe, weight, rot, centre)
 
 
 @njit(nogil=True, cache=True)

@@ -6,11 +6,15 @@ Step order (each call of :meth:`Packer.step` runs it ``n`` times):
    rebuilt when a ball has moved half the skin since the last build (or the
    radii, softshell or related_path changed); it lists, per ball, the runs of
    non-related balls within ``2 s r_max + skin``;
-2. (opt-in) the orientation rotation of each fiber;
+2. (opt-in) the orientation rotation of each fiber (``engine.collective``);
 3. one fused kernel per block of balls (``engine.forces.step_par``/``step_ser``):
    repulsion over the list (partners in ascending index), spring and angle
    recover forces, ``F = F_rp + rho (F_rs + F_ra)`` limited to ``F_max``, and
    ``x_new = x + F`` for every ball from the same configuration (Jacobi);
+3b. (opt-in, ``packing.translation_gain`` g > 0) every ball of a fiber also
+   moves by g times the fiber's mean displacement of step 3
+   (``engine.collective.fiber_translation``); the logged strengths are those of
+   step 3;
 4. log ``repulsion = sum |F_rp|``, ``recover = sum |rho F_rec|``,
    ``total = sum |F_final|``, ``max_overlap``, ``overlap_pairs`` (block sums in
    ball order, combined in block order) and, every ``estimators.every`` steps,
@@ -37,12 +41,12 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
-from engine import forces
+from engine import collective, forces
 from engine.cellgrid import VerletList, grid_dims
 from engine.config import FIELDS, Config, check_key
 from engine.errors import ConfigError
@@ -101,7 +105,7 @@ class History:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "History":
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> History:
         h = cls()
         if "hist_step" not in arrays:
             return h
@@ -215,6 +219,7 @@ class Packer:
         nf = s.n_fibers
         self._rot = np.zeros((nf, 3, 3))
         self._centre = np.zeros((nf, 3))
+        self._dnew_f = np.zeros(nf)
         self._rmin: float | None = None
         self._rmax: float | None = None
         self._have_prev = False  # self._x_new holds the centres the last step started from
@@ -287,8 +292,11 @@ class Packer:
             use_orient = orient_weight > 0.0
             if use_orient:
                 os_, oe = (math.radians(v) for v in pk["orientation_friction_deg"])
-                orient = forces.orientation_rotations if par else forces.orientation_rotations_ser
-                orient(s.x, s.offsets, s.mu0, os_, oe, float(orient_weight), self._rot, self._centre)
+                orient = collective.orientation_rotations if par else collective.orientation_rotations_ser
+                mode = collective.ORIENTATION_MODES[pk.get("orientation_mode", "direction")]
+                axis = np.asarray(self.config.axis, dtype=np.float64)
+                orient(s.x, s.offsets, s.mu0, axis, mode, os_, oe, float(orient_weight), self._rot,
+                       self._centre)
             kern = forces.step_par if par else forces.step_ser
             vl = self._vl
             kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, vl.rpos, vl.rcnt, vl.run_q, vl.run_m,
@@ -306,6 +314,12 @@ class Packer:
                 # centres moved behind the packer's back: the list may miss pairs
                 self._vl_stale = True
                 continue
+            gain = float(pk.get("translation_gain", 0.0))
+            if gain > 0.0:
+                # opt-in collective translation (SPEC 3.7): the rigid part of each fiber's move, amplified
+                move = collective.fiber_translation if par else collective.fiber_translation_ser
+                move(s.x, self._x_new, s.offsets, gain, self._x_build, self._dnew_f)
+                red[forces.P_DNEW] = forces.det_max(self._dnew_f) if self._dnew_f.size else 0.0
             self._vl_stale = red[forces.P_DNEW] > self._half_skin2
             self._vl_fresh = False  # the caller moves the centres to x_new
             return red
@@ -411,7 +425,7 @@ class Packer:
             s.x, self._x_new = self._x_new, s.x
         self._vl_stale = True
 
-    def run(self, callback: Callable[["Packer", StepRecord], None] | None = None,
+    def run(self, callback: Callable[[Packer, StepRecord], None] | None = None,
             should_stop: Callable[[], bool] | None = None, max_steps: int | None = None,
             chunk: int = 1) -> str:
         """Step until converged, ``max_steps`` reached, or ``should_stop()`` is true.
@@ -568,7 +582,7 @@ class Packer:
         save_state(path, self.system, meta=self.state_meta(), arrays=self.state_arrays())
 
     @classmethod
-    def load(cls, path: str, config: Config | None = None) -> "Packer":
+    def load(cls, path: str, config: Config | None = None) -> Packer:
         """Resume a packer from a state file written by :meth:`save`."""
         from engine.config import loads_toml
         from engine.state import load_state

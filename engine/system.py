@@ -65,7 +65,7 @@ class FiberSystem:
         """Slice of the balls of fiber ``f``."""
         return slice(int(self.offsets[f]), int(self.offsets[f + 1]))
 
-    def copy(self) -> "FiberSystem":
+    def copy(self) -> FiberSystem:
         return FiberSystem(self.x.copy(), self.r.copy(), self.mu.copy(), self.offsets.copy(),
                            self.box.copy(), self.mu0.copy(), self.d_orig.copy(), self.a_orig.copy())
 

@@ -49,7 +49,8 @@ def _set_threads(n: int | None) -> None:
 
     top = numba.config.NUMBA_NUM_THREADS
     if n > top:
-        raise UsageError("threads", f"must be in [1, {top}] on this machine (got {n}); set NUMBA_NUM_THREADS to raise it")
+        raise UsageError("threads",
+                         f"must be in [1, {top}] on this machine (got {n}); set NUMBA_NUM_THREADS to raise it")
     numba.set_num_threads(n)
 
 

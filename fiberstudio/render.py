@@ -10,19 +10,25 @@ everything displayed: ``iso`` from the (+x, +y, +z) octant with z up, ``x``/``y`
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyvista as pv
-from vtkmodules.util.numpy_support import numpy_to_vtk
-from vtkmodules.vtkCommonDataModel import vtkImageData
-from vtkmodules.vtkIOImage import vtkPNGWriter
 
-from engine.errors import ConfigError
-from engine.system import FiberSystem
-from fiberstudio.export import _atomic, _target, _vtk_write
-from fiberstudio.scene import Scene, check_color_by, check_mode, state_values
+if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    # no display: go straight to EGL instead of letting VTK try X first and print "bad X server connection"
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+import pyvista as pv  # noqa: E402
+from vtkmodules.util.numpy_support import numpy_to_vtk  # noqa: E402
+from vtkmodules.vtkCommonDataModel import vtkImageData  # noqa: E402
+from vtkmodules.vtkIOImage import vtkPNGWriter  # noqa: E402
+
+from engine.errors import ConfigError  # noqa: E402
+from engine.system import FiberSystem  # noqa: E402
+from fiberstudio.export import _atomic, _target, _vtk_write  # noqa: E402
+from fiberstudio.scene import Scene, check_color_by, check_mode, state_values  # noqa: E402
 
 __all__ = ["VIEWS", "check_size", "check_view", "render_image", "render_state", "render_system"]
 

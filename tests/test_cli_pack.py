@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -280,3 +281,14 @@ def test_bad_input_subprocess(bad_subprocess_runs, name):
 def test_config_used_by_bad_runs_is_really_good():
     # the BAD_ARGS cases fail because of their arguments only
     Config(loads_toml(GOOD).to_dict())
+
+
+def test_quiet_pack_with_snapshot_prints_nothing_without_a_display(tmp_path):
+    """``--quiet`` means quiet: no VTK probe warnings on stderr when there is no X display, and the PNG is written."""
+    (tmp_path / "good.toml").write_text(GOOD, encoding="utf-8")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "VTK_DEFAULT_OPENGL_WINDOW")}
+    proc = subprocess.run([FIBERSTUDIO, "pack", "good.toml", "-o", "S", "--quiet"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=TIMEOUT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert (tmp_path / "S" / "snapshot.png").stat().st_size > 1000

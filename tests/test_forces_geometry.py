@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from engine.forces import angle_z0, friction
+from engine.forces import angle_pull, angle_z0, friction
 
 ALPHAS = np.concatenate([
     [1e-9, 1e-6, 1e-3, 0.1],
@@ -101,3 +101,63 @@ def test_friction_break_points(xs, xe):
     assert abs(friction(xe + eps, xs, xe) - friction(xe - eps, xs, xe)) < 1e-6
     # quarter points
     assert friction(xs + 0.25 * (xe - xs), xs, xe) == pytest.approx(0.5 - 0.5 * math.cos(math.pi / 4), abs=1e-12)
+
+
+def _joint_angle(x1, x, x2):
+    a, b = x1 - x, x2 - x
+    return math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b))
+
+
+def _pull(x, x1, x2, alpha0):
+    c = math.cos(alpha0) / math.sin(alpha0)
+    return np.array(angle_pull(*x, *x1, *x2, alpha0, c))
+
+
+def test_angle_pull_reaches_alpha0_for_any_fold():
+    """The full pull puts the joint at alpha0, including sharp folds whose foot lies outside the chord."""
+    rng = np.random.default_rng(7)
+    outside = 0
+    for _ in range(3000):
+        x = rng.normal(size=3)
+        x1 = x + rng.normal(size=3)
+        x2 = x + rng.normal(size=3)
+        alpha0 = float(rng.uniform(0.05, math.pi - 0.05))
+        u = x2 - x1
+        t = float((x - x1) @ u / (u @ u))
+        outside += not (0.0 < t < 1.0)
+        target = x + _pull(x, x1, x2, alpha0)
+        assert _joint_angle(x1, target, x2) == pytest.approx(alpha0, abs=1e-9)
+    assert outside > 300  # the sharp-fold branch was exercised
+
+
+def test_angle_pull_opens_a_hairpin():
+    """A 30-degree hairpin with unequal arms (foot of the perpendicular outside the chord) is pulled open."""
+    x = np.zeros(3)
+    x1 = np.array([2.5, 0.0, 0.0])
+    ang = math.radians(30.0)
+    x2 = 1.0 * np.array([math.cos(ang), math.sin(ang), 0.0])
+    u = x2 - x1
+    assert not 0.0 < float((x - x1) @ u / (u @ u)) < 1.0
+    alpha0 = math.radians(170.0)
+    before = _joint_angle(x1, x, x2)
+    for frac in (0.05, 0.2, 0.5, 1.0):
+        moved = x + frac * _pull(x, x1, x2, alpha0)
+        assert _joint_angle(x1, moved, x2) > before + 1e-3
+    # a joint already on the chord's line, or with coincident neighbours, gets no pull
+    np.testing.assert_array_equal(_pull(np.array([5.0, 0.0, 0.0]), x1, 2 * x1, alpha0), 0.0)
+    np.testing.assert_array_equal(_pull(x, x1, x1.copy(), alpha0), 0.0)
+
+
+def test_angle_pull_matches_spec_inside_the_chord():
+    """With the foot inside the chord the pull is SPEC 3.4's (z - z0)(m - x)/|m - x|, computed independently."""
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        x1 = np.array([0.0, 0.0, 0.0])
+        x2 = np.array([float(rng.uniform(0.5, 5.0)), 0.0, 0.0])
+        m = np.array([float(rng.uniform(0.01, 0.99)) * x2[0], 0.0, 0.0])
+        x = m + np.array([0.0, float(rng.uniform(0.01, 3.0)), 0.0])
+        alpha0 = float(rng.uniform(0.05, math.pi - 0.05))
+        h1, h2, z = m[0], x2[0] - m[0], x[1] - m[1]
+        z0 = angle_z0(h1, h2, alpha0)
+        expect = (z - z0) * (m - x) / np.linalg.norm(m - x)
+        np.testing.assert_allclose(_pull(x, x1, x2, alpha0), expect, atol=1e-12)

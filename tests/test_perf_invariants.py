@@ -116,6 +116,8 @@ def test_exact_resume_saved_right_at_a_rebuild(tmp_path):
         one.step(1)
         if one.list_builds != b and one.step_count > 120 and at is None:
             at = one.step_count
+        if one.converged:
+            break
     assert at is not None
     first = Packer(random_walk(cfg), cfg)
     first.step(at)
@@ -176,6 +178,7 @@ def reference_step(x, r, offsets, d_orig, a_orig, box, *, softshell, related_pat
     f_rp = (w[:, :, None] * d).sum(axis=1)
     # springs and angles
     f_rec = np.zeros_like(x)
+    sharp_folds = 0
     as_, ae = math.radians(as_deg), math.radians(ae_deg)
     for f in range(len(offsets) - 1):
         a, b = offsets[f], offsets[f + 1]
@@ -199,8 +202,13 @@ def reference_step(x, r, offsets, d_orig, a_orig, box, *, softshell, related_pat
                     L = np.linalg.norm(u)
                     h1, h2 = t * L, (1 - t) * L
                     z = np.linalg.norm(m - xp)
-                    z0 = _z0(h1, h2, a_orig[p]) if (h1 > 0 and h2 > 0) else 0.0
-                    f_rec[p] += fa * (z - z0) * (m - xp) / z
+                    if h1 > 0 and h2 > 0:
+                        z0 = _z0(h1, h2, a_orig[p])
+                        f_rec[p] += fa * (z - z0) * (m - xp) / z
+                    else:  # sharp fold: toward the apex of the isosceles triangle with angle alpha0 on x1 x2
+                        apex = 0.5 * (x1 + x2) + (xp - m) / z * (0.5 * L / math.tan(0.5 * a_orig[p]))
+                        f_rec[p] += fa * (apex - xp)
+                        sharp_folds += 1
     F = f_rp + rho * f_rec
     fn = np.linalg.norm(F, axis=1)
     f_max = max_step * r.min()
@@ -209,7 +217,8 @@ def reference_step(x, r, offsets, d_orig, a_orig, box, *, softshell, related_pat
     iu = np.triu_indices(n, 1)
     return {"x": x + Fc, "repulsion": np.linalg.norm(f_rp, axis=1).sum(),
             "recover": np.linalg.norm(rho * f_rec, axis=1).sum(), "total": np.linalg.norm(Fc, axis=1).sum(),
-            "max_overlap": ov.max(initial=0.0), "overlap_pairs": int((ov[iu] > 0).sum())}
+            "max_overlap": ov.max(initial=0.0), "overlap_pairs": int((ov[iu] > 0).sum()),
+            "sharp_folds": sharp_folds}
 
 
 @pytest.mark.parametrize("softshell,related_path,window", [(1.0, 5, 30.0), (1.2, 3, 36.0), (0.8, 0, 17.0)])
@@ -225,12 +234,13 @@ def test_step_equals_plain_reference(softshell, related_path, window):
     system = random_walk(cfg)
     rng = np.random.default_rng(4)
     system.x += rng.normal(scale=0.25, size=system.x.shape)  # springs beyond ds, folded joints
+    system.x[::5] += rng.normal(scale=0.9, size=system.x[::5].shape)  # and some sharp folds
     p = cfg.packing
     ref = reference_step(system.x.copy(), system.r, system.offsets, system.d_orig, system.a_orig, system.box,
                          softshell=softshell, related_path=related_path, rho=p.rho, ds=p.spring_friction[0],
                          de=p.spring_friction[1], as_deg=p.angle_friction_deg[0], ae_deg=p.angle_friction_deg[1],
                          max_step=p.max_step)
-    assert ref["overlap_pairs"] > 10 and ref["recover"] > 0
+    assert ref["overlap_pairs"] > 10 and ref["recover"] > 0 and ref["sharp_folds"] >= 3
     pk = Packer(system, cfg)
     rec = pk.step(1)
     np.testing.assert_allclose(pk.system.x, ref["x"], rtol=0, atol=1e-12 * window)

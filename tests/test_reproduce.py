@@ -75,10 +75,10 @@ def test_table1_paper_model(table1, beta):
     assert r["status"] == "converged"
     # Independent KD-tree check after the shrink end step: no overlapping non-related pair at all.
     assert r["independent_max_overlap_rp5"] == 0.0 and r["independent_overlap_pairs_rp5"] == 0
-    # Density: the paper got 43.90-44.10 % for 44.48 % requested. Ours is 0.4-1.6 points lower over seeds 1-5
-    # (the fibers shorten by up to 1.5 % where the paper's got longer, docs/reproduction.md);
-    # band: paper -2 .. +0.6 points.
-    assert p["volume_fraction"] - 0.02 <= r["volume_fraction"] <= p["volume_fraction"] + 0.006
+    # Density: the paper got 43.90-44.10 % for 44.48 % requested. Ours is 0.5-0.8 points lower over seeds 1-5
+    # (43.15-43.38 %, sd 0.1-0.2: the fibers shorten by up to 1 % where the paper's got longer,
+    # docs/reproduction.md); band: paper -1.5 .. +0.6 points.
+    assert p["volume_fraction"] - 0.015 <= r["volume_fraction"] <= p["volume_fraction"] + 0.006
     # Length: the paper's fibers got 1.3-1.8 % longer, ours come out within -1.5 % .. +1 % of 50; band 49 .. 51.5.
     assert 49.0 <= r["length"] <= 51.5
     # Radius: the shrink end step removes at most 0.05 r_min; the paper's 4.98-4.99 and ours both sit in 4.95 .. 5.
@@ -86,13 +86,13 @@ def test_table1_paper_model(table1, beta):
     # beta-hat: the MLE from 100 chords has a relative sd of about 15-20 % (the sd over seeds is 0.02 / 0.2 / 0.7),
     # so the band is the paper's value -35 % .. +45 % (beta = 1 comes out 1.0-1.3 for our seeds vs 0.87).
     assert 0.65 * p["beta"] <= r["beta"] <= 1.45 * p["beta"]
-    # kappa1-hat: paper 8.0-9.9; ours 6.5-9.5 with an sd over seeds of 0.8-1.6: band 5 .. 12.
-    assert 5.0 <= r["kappa1"] <= 12.0
-    # kappa2-hat: the known gap. The paper's model as SPEC fixes it (related_path 5) gives 40-60, not 81-96,
-    # because the first steps fold a few joints into hairpins that are never undone (docs/reproduction.md).
-    # The band documents that gap: from below the worst of seeds 1-5 (25) up to the paper's value + 10 %, so that
-    # a fix of the hairpins in the engine (docs/reproduction.md, engine change 1) does not fail this test.
-    assert 20.0 <= r["kappa2"] <= 1.1 * p["kappa2"]
+    # kappa1-hat: paper 9.91 / 8.21 / 8.03; ours over seeds 1-5 9.44 +- 1.41 / 7.57 +- 0.41 / 7.64 +- 0.65:
+    # band paper +- 3 (about two single-seed sd at beta = 0.1).
+    assert abs(r["kappa1"] - p["kappa1"]) <= 3.0
+    # kappa2-hat: paper 96.3 / 81.0 / 82.4; ours over seeds 1-5 89.6 +- 5.2 / 79.3 +- 3.4 / 78.7 +- 4.4, once the
+    # angle force opens sharp folds instead of closing them (docs/reproduction.md). Band: paper -22 % .. +12 %,
+    # the mean minus 2.5 sd at beta = 0.1 and 1. The engine before that fix gave 40-60 and fails this band.
+    assert 0.78 * p["kappa2"] <= r["kappa2"] <= 1.12 * p["kappa2"]
 
 
 @pytest.mark.parametrize("beta", [0.1, 1.0, 10.0])
@@ -115,13 +115,16 @@ def test_table1_orientation_force(table1):
     assert r["independent_max_overlap_rp5"] == 0.0
     # The target: beta-hat stays at 9 or more for beta = 10 (the paper got 5.6).
     assert r["beta"] >= 9.0
-    # Density at least as close to the request as the paper's (|44.10 - 44.48| = 0.38 points).
-    assert abs(r["volume_fraction"] - REQUESTED_VF) <= abs(p["volume_fraction"] - REQUESTED_VF) + 1e-9
+    # Density at least as close to the request as the paper's (|44.10 - 44.48| = 0.38 points), up to the
+    # single-seed spread: over seeds 1-5 the protocol gives 44.51-44.91 % (mean 44.69, sd 0.14; seed 1 44.91),
+    # so one seed may lie 0.1 point beyond the paper's distance.
+    assert abs(r["volume_fraction"] - REQUESTED_VF) <= abs(p["volume_fraction"] - REQUESTED_VF) + 0.001
     # kappa2 at least as close to 100 as the paper's 82.39.
     assert r["kappa2"] >= p["kappa2"]
-    # kappa1 is NOT as close as the paper's 8.03 (holding the girdle makes the fibers bend around each
-    # other, docs/reproduction.md); the band only guards against a collapse: >= 4.
-    assert r["kappa1"] >= 4.0
+    # kappa1 at least as close to 10 as the paper's 8.03, up to the single-seed spread: over seeds 1-5 the
+    # protocol gives 8.37 +- 0.49 (seed 1: 8.02; docs/reproduction.md), so one seed must reach 8.03 - 0.5. Without
+    # the collective translation the same orientation force gives 5.7 +- 0.2, far below this band.
+    assert r["kappa1"] >= p["kappa1"] - 0.5
 
 
 def test_fig7_quick(fig7):

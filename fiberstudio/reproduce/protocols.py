@@ -26,13 +26,23 @@ only change packing parameters between steps through ``Packer.set_params``:
     honest floor of ``F_max`` (2000 steps). Each round stops on the paper's
     net criterion; then acceptance and the shrink end step.
 ``orient``
-    ``bending`` with the orientation recover force on (SPEC 3.7):
-    ``orientation_force = 0.1``, friction (1, 3) degrees, in every round.
+    ``rp3`` with the orientation recover force on (SPEC 3.7) in its polar
+    mode (``orientation_force = 0.3``, friction (0.5, 2) degrees: the angle
+    of each chord to the orientation axis is held, the fiber may turn about
+    the axis) and the collective translation (``translation_gain = 8``: a
+    fiber pushed at a contact moves away as a whole instead of bending there).
+    Holding orientations alone (the paper's future work) makes the fibers bend
+    around each other (kappa1-hat 5.7); the translation gives that back.
 ``anneal``
     SPEC defaults, but after 3000 steps without convergence ``F_max`` is
     lowered in stages (0.03, 0.01, 0.005 r_min, then the honest floor).
 ``dense``
     ``anneal`` with ``related_path = 3``: the densest accepted packings.
+``fast``
+    ``related_path = 3``, a main round of 1000 steps, then a quick ``F_max``
+    anneal (0.03, 0.01, 0.003 r_min for 200 steps each, then the honest
+    floor): the fewest steps to an accepted packing where the paper's scheme
+    does not converge (``chi25-iso``: about 1600 steps).
 
 The *honest floor* of ``F_max`` is ``2 L / (N r_min)`` (``L`` the stop limit,
 ``N`` the ball count): below it, the summed capped displacement of all balls
@@ -101,16 +111,21 @@ _BENDING = (Round(5000, {"rho": 1.0, "max_step": 0.05}, "recover rho=1"),
             Round(3000, {"rho": 0.2, "max_step": 0.02}, "relax rho=0.2", min_steps=500),
             Round(2000, {"rho": 0.2, "max_step": FLOOR}, "relax rho=0.2, floor", only_if_not_converged=True))
 _RP3 = {"packing.related_path": 3}
-_ORIENT = {"packing.orientation_force": 0.1, "packing.orientation_friction_deg": [1.0, 3.0]}
+_FAST = (Round(200, {"max_step": 0.03}, "anneal 0.03"), Round(200, {"max_step": 0.01}, "anneal 0.01"),
+         Round(200, {"max_step": 0.003}, "anneal 0.003"), Round(3000, {"max_step": FLOOR}, "anneal floor"))
+_ORIENT = {"packing.orientation_force": 0.3, "packing.orientation_friction_deg": [0.5, 2.0],
+           "packing.orientation_mode": "polar", "packing.translation_gain": 8.0}
 
 PROTOCOLS: dict[str, Protocol] = {
     "paper": Protocol("paper", "paper model, SPEC defaults"),
     "gentle": Protocol("gentle", "gentle start: softshell 0.6 -> 1", grow=(0.6, 0.02, 200)),
     "rp3": Protocol("rp3", "related_path = 3", dict(_RP3)),
     "bending": Protocol("bending", "related_path = 3 + recover rounds", dict(_RP3), rounds=_BENDING),
-    "orient": Protocol("orient", "bending + orientation force 0.1", {**_RP3, **_ORIENT}, rounds=_BENDING),
+    "orient": Protocol("orient", "related_path = 3 + polar orientation force 0.3 + translation 8",
+                       {**_RP3, **_ORIENT}),
     "anneal": Protocol("anneal", "SPEC forces + F_max anneal", main_steps=3000, anneal=_ANNEAL),
     "dense": Protocol("dense", "related_path = 3 + F_max anneal", dict(_RP3), main_steps=3000, anneal=_ANNEAL),
+    "fast": Protocol("fast", "related_path = 3 + quick F_max anneal", dict(_RP3), main_steps=1000, anneal=_FAST),
 }
 
 

@@ -177,8 +177,9 @@ def write_tables(out: Path, recs: list[dict], summary: dict, seeds: tuple[int, .
                   title=f"Table I: measured final values, mean ± sd over the accepted runs of seeds {list(seeds)} "
                         "(paper's value in brackets)",
                   notes=["Columns 1-3: the paper's model with the SPEC defaults (protocol `paper`). "
-                         "Column 4: protocol `orient` (related_path = 3, recover rounds, orientation force 0.1, "
-                         "friction 1-3 deg); its bracket is the paper's beta = 10 run. "
+                         "Column 4: protocol `orient` (related_path = 3, orientation force 0.3 in polar mode with "
+                         "friction 0.5-2 deg, collective translation gain 8); its bracket is the paper's beta = 10 "
+                         "run. "
                          "Density is the voxel volume fraction after the end step (voxel = r_min/5)."])
     # protocol comparison
     header2 = ["protocol", "beta", "accepted", "density [%]", "length", "radius", "kappa1", "kappa2", "beta-hat",

@@ -418,20 +418,19 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
                 dz = (pz - x[q, 2]) - sz
                 d2 = dx * dx + dy * dy + dz * dz
                 reach = softshell * (rp + r[q])
-                if d2 >= reach * reach:
-                    continue
+                # branch-free for the common case (the test is unpredictable): non-touching pairs add 0
+                inside = d2 < reach * reach
                 d = math.sqrt(d2)
-                ov = reach - d
+                ov = reach - d if inside else 0.0
                 if ov > omax_b:
                     omax_b = ov
-                if q > p:
-                    cnt_b += 1
+                cnt_b += 1 if (inside and q > p) else 0
                 if d > 1e-12 * reach:
                     w = 0.5 * ov / d
                     fx += w * dx
                     fy += w * dy
                     fz += w * dz
-                else:
+                elif inside:
                     a_ = p if p < q else q
                     b_ = q if p < q else p
                     ux, uy, uz = _hash_dir(a_, b_, seed)

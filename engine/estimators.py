@@ -1,13 +1,22 @@
-"""Estimators of SPEC 4: small functions over one configuration."""
+"""Estimators of SPEC 4: small functions over one configuration.
+
+`estimate` is recorded every ``estimators.every`` packing steps, so its parts are kept cheap: one numba pass
+over the balls gives every per-fiber quantity (polyline lengths, chords, the sums of the kappa estimators),
+`estimate` computes each of them once, the beta likelihood (evaluated in place, without temporaries) is
+maximised by SciPy's bounded Brent search, and the voxel volume fraction counts covered voxels
+without an image (`engine.voxel.covered_voxels`). The results are the values of the plain NumPy
+formulas documented on each function.
+"""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from numba import njit, prange
 from scipy.optimize import minimize_scalar
 
-from engine.cellgrid import CellGrid
+from engine.cellgrid import CellGrid, min_image, neighbour_cells
 from engine.system import FiberSystem
 
 
@@ -22,15 +31,96 @@ def segment_vectors(system: FiberSystem) -> np.ndarray:
     return d / np.maximum(n, 1e-300)
 
 
-def fiber_lengths(system: FiberSystem) -> np.ndarray:
-    """Polyline length of each fiber (unwrapped centres)."""
+@njit(nogil=True, cache=True)
+def _fiber_pass(x, offsets):
+    """Per-fiber geometry in one pass over the balls (serial: the lengths follow one running sum).
+
+    Returns
+    -------
+    lengths : ndarray (F,)
+        ``c[b] - c[a]`` with ``c`` the running sum of ``|x[i+1] - x[i]|`` over all balls (``a``, ``b`` the
+        fiber's first and last ball): the bits of ``np.cumsum`` in `fiber_lengths`' NumPy formula.
+    chords : ndarray (F, 3)
+        Unit chords, zero where the chord has length 0.
+    s1, s2 : ndarray (F,)
+        ``sum_i |mu_i - mubar|^2`` and ``sum_i |mu_i - mu_i+1|^2`` over the fiber's unit segment vectors,
+        each summed in segment order (the order of ``np.bincount``).
+    """
+    n_fib = offsets.shape[0] - 1
+    lengths = np.zeros(n_fib)
+    chords = np.zeros((n_fib, 3))
+    s1 = np.zeros(n_fib)
+    s2 = np.zeros(n_fib)
+    cum = 0.0  # running polyline length from ball 0 to the current ball
+    for f in range(n_fib):
+        a = offsets[f]
+        b = offsets[f + 1] - 1
+        if b < a:
+            continue
+        c0 = x[b, 0] - x[a, 0]
+        c1 = x[b, 1] - x[a, 1]
+        c2 = x[b, 2] - x[a, 2]
+        cn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        if cn > 0.0:
+            cd = max(cn, 1e-300)
+            c0 /= cd
+            c1 /= cd
+            c2 /= cd
+        else:
+            c0 = c1 = c2 = 0.0
+        chords[f, 0] = c0
+        chords[f, 1] = c1
+        chords[f, 2] = c2
+        if f > 0 and a > 0:  # the jump from the previous fiber's last ball counts in the running sum
+            d0 = x[a, 0] - x[a - 1, 0]
+            d1 = x[a, 1] - x[a - 1, 1]
+            d2 = x[a, 2] - x[a - 1, 2]
+            cum += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        start = cum
+        t1 = 0.0
+        t2 = 0.0
+        p0 = p1 = p2 = 0.0
+        for i in range(a, b):
+            d0 = x[i + 1, 0] - x[i, 0]
+            d1 = x[i + 1, 1] - x[i, 1]
+            d2 = x[i + 1, 2] - x[i, 2]
+            dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            cum += dn
+            dd = max(dn, 1e-300)
+            m0 = d0 / dd
+            m1 = d1 / dd
+            m2 = d2 / dd
+            e0 = m0 - c0
+            e1 = m1 - c1
+            e2 = m2 - c2
+            t1 += e0 * e0 + e1 * e1 + e2 * e2
+            if i > a:
+                g0 = m0 - p0
+                g1 = m1 - p1
+                g2 = m2 - p2
+                t2 += g0 * g0 + g1 * g1 + g2 * g2
+            p0, p1, p2 = m0, m1, m2
+        lengths[f] = cum - start
+        s1[f] = t1
+        s2[f] = t2
+    return lengths, chords, s1, s2
+
+
+def _fiber_geometry(system: FiberSystem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(lengths, chords, s1, s2)`` of `_fiber_pass` (empty arrays for an empty system)."""
     if system.n_balls == 0:
-        return np.zeros(system.n_fibers)
-    seg = np.linalg.norm(np.diff(system.x, axis=0), axis=1)
-    seg = np.concatenate([[0.0], np.cumsum(seg)])
-    a = system.offsets[:-1]
-    b = system.offsets[1:] - 1
-    return seg[b] - seg[a]
+        nf = system.n_fibers
+        return np.zeros(nf), np.zeros((nf, 3)), np.zeros(nf), np.zeros(nf)
+    return _fiber_pass(system.x, system.offsets)
+
+
+def fiber_lengths(system: FiberSystem) -> np.ndarray:
+    """Polyline length of each fiber (unwrapped centres).
+
+    The value of ``c[b] - c[a]``, ``c = [0, cumsum(|diff(x)|)]`` (``a``, ``b`` the fiber's first and last
+    ball), computed in one pass.
+    """
+    return _fiber_geometry(system)[0]
 
 
 def fiber_mean_radii(system: FiberSystem) -> np.ndarray:
@@ -43,9 +133,7 @@ def fiber_mean_radii(system: FiberSystem) -> np.ndarray:
 
 def chords(system: FiberSystem) -> np.ndarray:
     """Unit chord ``(x_last - x_first)/|...|`` of each fiber (zero for one-ball fibers)."""
-    c = system.x[system.offsets[1:] - 1] - system.x[system.offsets[:-1]]
-    n = np.linalg.norm(c, axis=1, keepdims=True)
-    return np.where(n > 0, c / np.maximum(n, 1e-300), 0.0)
+    return _fiber_geometry(system)[1]
 
 
 def mean_length(system: FiberSystem) -> float:
@@ -56,12 +144,25 @@ def mean_radius(system: FiberSystem) -> float:
     return float(system.r.mean()) if system.n_balls else 0.0
 
 
+def _aspect_ratio(radii: np.ndarray, lengths: np.ndarray) -> float:
+    return float(np.mean((2.0 * radii + lengths) / (2.0 * radii)))
+
+
 def aspect_ratio(system: FiberSystem) -> float:
     """Mean of ``(2 r + l) / (2 r)`` over fibers (r the fiber's mean radius)."""
     if system.n_fibers == 0:
         return 0.0
-    r = fiber_mean_radii(system)
-    return float(np.mean((2.0 * r + fiber_lengths(system)) / (2.0 * r)))
+    return _aspect_ratio(fiber_mean_radii(system), fiber_lengths(system))
+
+
+def _kappa_from_sums(s1: np.ndarray, s2: np.ndarray, nseg: np.ndarray) -> tuple[float, float]:
+    ok1 = nseg >= 1
+    var1 = float(np.mean(s1[ok1] / nseg[ok1])) if ok1.any() else math.nan
+    ok2 = nseg >= 2
+    var2 = float(np.mean(s2[ok2] / (nseg[ok2] - 1))) if ok2.any() else math.nan
+    k1 = math.inf if var1 == 0 else 1.0 / var1
+    k2 = math.inf if var2 == 0 else 2.0 / var2
+    return k1, k2
 
 
 def kappa_hats(system: FiberSystem) -> tuple[float, float]:
@@ -70,27 +171,11 @@ def kappa_hats(system: FiberSystem) -> tuple[float, float]:
     ``Var1 = mean_j (1/l_j) sum_i |mu_ji - mubar_j|^2``, ``kappa1 = 1/Var1``;
     ``Var2 = mean_j (1/(l_j-1)) sum_i |mu_ji - mu_j,i+1|^2``, ``kappa2 = 2/Var2``,
     with ``l_j`` the number of segments. Fibers with too few segments are
-    left out; ``inf`` when the variance is 0 (straight fibers).
+    left out; ``inf`` when the variance is 0 (straight fibers); ``nan`` when no
+    fiber has enough segments.
     """
-    seg = segment_vectors(system)
-    nseg = np.diff(system.offsets) - 1
-    if seg.shape[0] == 0:
-        return math.nan, math.nan
-    fid = np.repeat(np.arange(system.n_fibers), np.maximum(nseg, 0))
-    ch = chords(system)
-    dev = ((seg - ch[fid]) ** 2).sum(axis=1)
-    s1 = np.bincount(fid, weights=dev, minlength=system.n_fibers)
-    ok1 = nseg >= 1
-    var1 = float(np.mean(s1[ok1] / nseg[ok1])) if ok1.any() else math.nan
-    # consecutive segments within one fiber
-    same = fid[1:] == fid[:-1]
-    d2 = ((seg[1:] - seg[:-1]) ** 2).sum(axis=1)[same]
-    s2 = np.bincount(fid[1:][same], weights=d2, minlength=system.n_fibers)
-    ok2 = nseg >= 2
-    var2 = float(np.mean(s2[ok2] / (nseg[ok2] - 1))) if ok2.any() else math.nan
-    k1 = math.inf if var1 == 0 else 1.0 / var1
-    k2 = math.inf if var2 == 0 else 2.0 / var2
-    return k1, k2
+    _, _, s1, s2 = _fiber_geometry(system)
+    return _kappa_from_sums(s1, s2, np.diff(system.offsets) - 1)
 
 
 def beta_loglik(beta: float, u: np.ndarray) -> float:
@@ -102,7 +187,7 @@ def beta_mle(directions: np.ndarray, axis: tuple[float, float, float] = (0.0, 0.
     """Maximum-likelihood beta of axial directions with the known axis (SPEC 4).
 
     Maximises ``n log beta - 3/2 sum log(1 + (beta^2 - 1) u^2)`` over
-    ``log beta`` in [-12, 12].
+    ``log beta`` in [-12, 12] by SciPy's bounded Brent search (``xatol`` 1e-10).
     """
     d = np.asarray(directions, dtype=np.float64)
     n = np.linalg.norm(d, axis=1)
@@ -111,10 +196,15 @@ def beta_mle(directions: np.ndarray, axis: tuple[float, float, float] = (0.0, 0.
         return math.nan
     u = d @ np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     u2 = np.clip(u * u, 0.0, 1.0)
+    m = len(u2)
+    buf = np.empty(m)
+    logs = np.empty(m)
+    multiply, log1p, add = np.multiply, np.log1p, np.add.reduce
 
-    def neg(t: float) -> float:
-        b2 = math.exp(2.0 * t)
-        return -(len(u2) * t - 1.5 * float(np.sum(np.log1p((b2 - 1.0) * u2))))
+    def neg(t: float) -> float:  # -(m t - 3/2 sum log1p((e^2t - 1) u2)), as np.sum(np.log1p(...)) but in place
+        multiply(u2, math.exp(2.0 * t) - 1.0, buf)
+        log1p(buf, logs)
+        return -(m * t - 1.5 * float(add(logs)))
 
     res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
     return float(math.exp(res.x))
@@ -160,19 +250,85 @@ def overlap_pairs(system: FiberSystem, softshell: float = 1.0, related_path: int
     return np.stack([i[keep], j[keep]], axis=1), ov[keep]
 
 
+@njit(nogil=True, cache=True)
+def _ball_overlaps(i, x, r, box, fiber_id, xw, dims, cell_of, cell_start, order, cutoff, softshell, related_path):
+    """``(count, largest)`` overlap of ball ``i`` with the non-related balls ``j > i`` of the grid's pairs.
+
+    The pairs are those of ``CellGrid.pairs`` (the grid's test on wrapped centres, same arithmetic), the
+    overlap that of `overlap_pairs` (unwrapped centres, minimum image by ``floor(d / box + 1/2)``).
+    """
+    inv0 = 1.0 / box[0]
+    inv1 = 1.0 / box[1]
+    inv2 = 1.0 / box[2]
+    c2 = cutoff * cutoff
+    nb = np.empty(27, dtype=np.int64)
+    m = neighbour_cells(cell_of[i], dims, nb)
+    cnt = 0
+    best = 0.0
+    fi = fiber_id[i]
+    for t in range(m):
+        c = nb[t]
+        for q in range(cell_start[c], cell_start[c + 1]):
+            j = order[q]
+            if j <= i:
+                continue
+            gx = min_image(xw[i, 0] - xw[j, 0], box[0], inv0)
+            gy = min_image(xw[i, 1] - xw[j, 1], box[1], inv1)
+            gz = min_image(xw[i, 2] - xw[j, 2], box[2], inv2)
+            if not gx * gx + gy * gy + gz * gz < c2:
+                continue
+            if fiber_id[j] == fi and j - i <= related_path:
+                continue
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            d2 = x[i, 2] - x[j, 2]
+            d0 -= box[0] * math.floor(d0 / box[0] + 0.5)
+            d1 -= box[1] * math.floor(d1 / box[1] + 0.5)
+            d2 -= box[2] * math.floor(d2 / box[2] + 0.5)
+            ov = softshell * (r[i] + r[j]) - math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if ov > 0.0:
+                cnt += 1
+                best = max(best, ov)
+    return cnt, best
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def _overlap_counts(x, r, box, fiber_id, xw, dims, cell_of, cell_start, order, cutoff, softshell, related_path,
+                    counts, best):
+    """`_ball_overlaps` of every ball; each iteration writes only its own slots."""
+    for i in prange(x.shape[0]):
+        counts[i], best[i] = _ball_overlaps(i, x, r, box, fiber_id, xw, dims, cell_of, cell_start, order, cutoff,
+                                            softshell, related_path)
+
+
 def overlap_stats(system: FiberSystem, softshell: float = 1.0, related_path: int = 5) -> tuple[float, int]:
-    """``(largest overlap, number of overlapping non-related pairs)``."""
-    _, ov = overlap_pairs(system, softshell, related_path)
-    return (float(ov.max()) if ov.size else 0.0), int(ov.size)
+    """``(largest overlap, number of overlapping non-related pairs)``: the pairs of `overlap_pairs`.
+
+    Counted ball by ball over the cell grid without listing the pairs.
+    """
+    if system.n_balls < 2:
+        return 0.0, 0
+    cutoff = 2.0 * softshell * float(system.r.max())
+    grid = CellGrid(system.x, system.box, cutoff)
+    n = system.n_balls
+    counts = np.empty(n, dtype=np.int64)
+    best = np.empty(n)
+    _overlap_counts(system.x, system.r, grid.box, system.fiber_id, grid.xw, grid.dims, grid.cell_of,
+                    grid.cell_start, grid.order, grid.cutoff, float(softshell), int(related_path), counts, best)
+    total = int(counts.sum())
+    return (float(best.max()) if total else 0.0), total
+
+
+def _analytic_volume_fraction(radii: np.ndarray, lengths: np.ndarray, box: np.ndarray) -> float:
+    v = math.pi * radii * radii * lengths + 4.0 / 3.0 * math.pi * radii**3
+    return float(v.sum() / np.prod(box))
 
 
 def analytic_volume_fraction(system: FiberSystem) -> float:
     """Sum of spherocylinder fiber volumes over the window volume (an upper bound)."""
     if system.n_fibers == 0:
         return 0.0
-    r = fiber_mean_radii(system)
-    v = math.pi * r * r * fiber_lengths(system) + 4.0 / 3.0 * math.pi * r**3
-    return float(v.sum() / np.prod(system.box))
+    return _analytic_volume_fraction(fiber_mean_radii(system), fiber_lengths(system), system.box)
 
 
 MAX_DEFAULT_VOXELS = 2**24
@@ -216,17 +372,19 @@ def estimate(system: FiberSystem, axis: tuple[float, float, float] = (0.0, 0.0, 
     ``overlap_pairs``, ``orientation_tensor`` and
     ``segment_orientation_tensor``.
     """
-    k1, k2 = kappa_hats(system) if system.n_fibers else (math.nan, math.nan)
-    ch = chords(system)
+    nf = system.n_fibers
+    lengths, ch, s1, s2 = _fiber_geometry(system)
+    radii = fiber_mean_radii(system)
+    k1, k2 = _kappa_from_sums(s1, s2, np.diff(system.offsets) - 1) if nf else (math.nan, math.nan)
     out = {
         "volume_fraction": voxel_volume_fraction(system, voxel_size),
-        "length": mean_length(system),
+        "length": float(lengths.mean()) if nf else 0.0,
         "radius": mean_radius(system),
         "kappa1": k1,
         "kappa2": k2,
-        "beta": beta_mle(ch, axis) if system.n_fibers else math.nan,
-        "volume_fraction_analytic": analytic_volume_fraction(system),
-        "aspect_ratio": aspect_ratio(system),
+        "beta": beta_mle(ch, axis) if nf else math.nan,
+        "volume_fraction_analytic": _analytic_volume_fraction(radii, lengths, system.box) if nf else 0.0,
+        "aspect_ratio": _aspect_ratio(radii, lengths) if nf else 0.0,
     }
     if full:
         mo, cnt = overlap_stats(system, softshell, related_path)

@@ -401,6 +401,8 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
             rmax = rp
         if rp < rmin:
             rmin = rp
+        if not math.isfinite(rp):
+            bad = 1  # the branch-free pair test would skip a NaN radius silently
         # ---- repulsion (SPEC 3.1), partners in ascending index
         fx = 0.0
         fy = 0.0

@@ -212,3 +212,126 @@ def test_estimate_keys_and_empty_system():
     e = estimate(empty, full=True)
     assert e["volume_fraction"] == 0.0 and e["volume_fraction_analytic"] == 0.0
     assert e["max_overlap"] == 0.0 and e["overlap_pairs"] == 0
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the fast paths give the bits of the plain NumPy / SciPy formulas of SPEC 4
+
+
+def reference_geometry(s):
+    """NumPy formulas: cumulative polyline lengths, unit chords, kappa sums over unit segment vectors."""
+    seg_len = np.linalg.norm(np.diff(s.x, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    lengths = cum[s.offsets[1:] - 1] - cum[s.offsets[:-1]]
+    c = s.x[s.offsets[1:] - 1] - s.x[s.offsets[:-1]]
+    n = np.linalg.norm(c, axis=1, keepdims=True)
+    ch = np.where(n > 0, c / np.maximum(n, 1e-300), 0.0)
+    d = np.diff(s.x, axis=0)
+    keep = np.ones(len(d), dtype=bool)
+    keep[s.offsets[1:-1] - 1] = False
+    d = d[keep]
+    seg = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    nseg = np.diff(s.offsets) - 1
+    fid = np.repeat(np.arange(s.n_fibers), nseg)
+    s1 = np.bincount(fid, weights=((seg - ch[fid]) ** 2).sum(axis=1), minlength=s.n_fibers)
+    same = fid[1:] == fid[:-1]
+    s2 = np.bincount(fid[1:][same], weights=((seg[1:] - seg[:-1]) ** 2).sum(axis=1)[same], minlength=s.n_fibers)
+    ok1, ok2 = nseg >= 1, nseg >= 2
+    var1 = np.mean(s1[ok1] / nseg[ok1]) if ok1.any() else math.nan
+    var2 = np.mean(s2[ok2] / (nseg[ok2] - 1)) if ok2.any() else math.nan
+    k1 = math.inf if var1 == 0 else 1.0 / var1
+    k2 = math.inf if var2 == 0 else 2.0 / var2
+    return lengths, ch, k1, k2
+
+
+def reference_beta(directions, axis=(0.0, 0.0, 1.0)):
+    from scipy.optimize import minimize_scalar
+
+    d = np.asarray(directions, dtype=np.float64)
+    n = np.linalg.norm(d, axis=1)
+    d = d[n > 0] / n[n > 0, None]
+    u2 = np.clip((d @ np.asarray(axis) / np.linalg.norm(axis)) ** 2, 0.0, 1.0)
+
+    def neg(t):
+        return -(len(u2) * t - 1.5 * float(np.sum(np.log1p((math.exp(2.0 * t) - 1.0) * u2))))
+
+    res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
+    return float(math.exp(res.x))
+
+
+def random_fibers(rng, n_fibers, kmax, box, spread=3.0):
+    """Random chains (some of one ball, some with repeated centres), unwrapped up to ``spread`` windows away."""
+    box = np.asarray(box, dtype=np.float64)
+    chains, radii = [], []
+    for f in range(n_fibers):
+        k = int(rng.integers(1, kmax + 1))
+        steps = rng.standard_normal((k - 1, 3))
+        steps *= rng.uniform(0.2, 1.0) / np.maximum(np.linalg.norm(steps, axis=1, keepdims=True), 1e-12)
+        if f % 5 == 0 and k > 2:
+            steps[rng.integers(0, k - 1)] = 0.0  # two balls at the same place
+        x0 = rng.uniform(-spread, spread + 1.0, 3) * box
+        chains.append(x0 + np.vstack([np.zeros(3), np.cumsum(steps, axis=0)]))
+        radii.append(rng.uniform(0.3, 1.0, size=k))
+    return build(chains, radii, box)
+
+
+def test_fiber_geometry_equals_numpy_formulas():
+    rng = np.random.default_rng(12)
+    for n_fibers, kmax in ((1, 1), (1, 2), (7, 3), (40, 25), (300, 60)):
+        s = random_fibers(rng, n_fibers, kmax, (9.0, 13.0, 7.5))
+        lengths, ch, k1, k2 = reference_geometry(s)
+        np.testing.assert_array_equal(fiber_lengths(s), lengths)
+        np.testing.assert_array_equal(chords(s), ch)
+        got = kappa_hats(s)
+        assert (got[0] == k1 or (math.isnan(got[0]) and math.isnan(k1))) and (
+            got[1] == k2 or (math.isnan(got[1]) and math.isnan(k2)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_beta_mle_is_scipys_bounded_brent(seed):
+    rng = np.random.default_rng(seed)
+    for n in (1, 2, 3, 10, 100, 2000):
+        beta = float(np.exp(rng.uniform(-5.0, 5.0)))
+        axis = tuple(unit(rng.standard_normal(3)))
+        d = beta_orientations(rng, n, beta, axis)
+        assert beta_mle(d, axis) == reference_beta(d, axis)
+    for d in (np.tile([0.0, 0.0, 1.0], (5, 1)), np.tile([1.0, 0.0, 0.0], (5, 1)), np.array([[1.0, 1.0, 0.0]])):
+        assert beta_mle(d) == reference_beta(d)
+    assert math.isnan(beta_mle(np.zeros((3, 3))))
+
+
+def test_estimate_equals_numpy_formulas():
+    rng = np.random.default_rng(13)
+    s = random_fibers(rng, 60, 30, (12.0, 10.0, 11.0))
+    axis = (0.3, -0.2, 1.0)
+    est = estimate(s, axis, 0.25, full=True)
+    lengths, ch, k1, k2 = reference_geometry(s)
+    r = np.add.reduceat(s.r, s.offsets[:-1]) / np.diff(s.offsets)
+    assert est["length"] == float(lengths.mean())
+    assert est["radius"] == float(s.r.mean())
+    assert (est["kappa1"], est["kappa2"]) == (k1, k2)
+    assert est["beta"] == reference_beta(ch, axis)
+    v = math.pi * r * r * lengths + 4.0 / 3.0 * math.pi * r**3
+    assert est["volume_fraction_analytic"] == float(v.sum() / np.prod(s.box))
+    assert est["aspect_ratio"] == float(np.mean((2.0 * r + lengths) / (2.0 * r)))
+    assert est["volume_fraction"] == voxel_volume_fraction(s, 0.25)
+    _, ov = overlap_pairs(s)
+    assert (est["max_overlap"], est["overlap_pairs"]) == (float(ov.max()), int(ov.size))
+    assert est["orientation_tensor"] == orientation_tensor(ch[np.linalg.norm(ch, axis=1) > 0]).tolist()
+
+
+@pytest.mark.parametrize("softshell, related_path", [(1.0, 5), (0.8, 2), (1.2, 0), (1.0, -1)])
+def test_overlap_stats_equal_overlap_pairs_any_threads(softshell, related_path):
+    import numba
+
+    rng = np.random.default_rng(14)
+    s = random_fibers(rng, 200, 20, (14.0, 16.0, 15.0))
+    _, ov = overlap_pairs(s, softshell, related_path)
+    assert ov.size > 50
+    old = numba.get_num_threads()
+    try:
+        for n_threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(n_threads)
+            assert overlap_stats(s, softshell, related_path) == (float(ov.max()), int(ov.size))
+    finally:
+        numba.set_num_threads(old)

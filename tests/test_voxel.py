@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from engine.errors import ConfigError
-from engine.voxel import grid_shape, volume_fraction, voxelize
+from engine.voxel import covered_voxels, grid_shape, volume_fraction, voxelize
 
 # ----------------------------------------------------------------------------------------------------------------
 # brute-force reference: test every voxel centre against every ball under the minimum image
@@ -305,7 +305,7 @@ def test_volume_fraction_equals_binary_mean():
         img = voxelize(x, r, box, **kwargs)
         phi = volume_fraction(x, r, box, **kwargs)
         assert 0.1 < phi < 0.9
-        assert phi == pytest.approx(img.mean(), rel=1e-12)
+        assert phi == int(img.sum()) / img.size
 
 
 def test_same_result_with_one_and_two_threads():
@@ -334,3 +334,146 @@ def test_same_result_with_one_and_two_threads():
     np.testing.assert_array_equal(l1, l2)
     assert p1 == p2
     assert len(np.unique(l1)) > 40  # a real labelled image, not an empty one
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# counting without an image (covered_voxels): the same count as the image, for any slab size, serial or parallel
+
+
+def _count_variants(x, r, box, **grid):
+    out = set()
+    for parallel in (False, True):
+        for slab_planes in (None, 1, 2, 5, 10**6):
+            out.add(covered_voxels(x, r, box, parallel=parallel, slab_planes=slab_planes, **grid))
+    return out
+
+
+@pytest.mark.parametrize("case", range(len(SYSTEMS)))
+def test_covered_voxels_equal_image_count(case):
+    box, shape, n_balls, (rmin, rmax) = SYSTEMS[case]
+    rng = np.random.default_rng(300 + case)
+    for _ in range(3):
+        x, r = random_system(rng, box, n_balls, rmin, rmax)
+        img = voxelize(x, r, box, shape=shape)
+        assert _count_variants(x, r, box, shape=shape) == {(int(img.sum()), img.size)}
+        assert volume_fraction(x, r, box, shape=shape) == int(img.sum()) / img.size
+
+
+def test_covered_voxels_dense_systems_equal_image_count():
+    # many balls and rows (several row batches per slab), a few voxels per radius and many
+    rng = np.random.default_rng(41)
+    for box, n_balls, (rmin, rmax), h in (
+        ((1.0, 1.2, 0.8), 300, (0.03, 0.12), 0.03),
+        ((3.0, 2.0, 2.5), 3000, (0.01, 0.05), 0.01),
+        ((2.0, 2.0, 2.0), 40, (0.2, 0.45), 0.02),
+        ((5.0, 4.0, 6.0), 2000, (0.01, 0.05), 0.37),  # radii mostly below a voxel
+    ):
+        x, r = random_system(rng, box, n_balls, rmin, rmax)
+        img = voxelize(x, r, box, voxel_size=h)
+        assert 0 < img.sum() < img.size
+        assert _count_variants(x, r, box, voxel_size=h) == {(int(img.sum()), img.size)}
+
+
+def test_covered_voxels_ties_match_reference():
+    # dyadic centres and radii: many span ends, row ends and plane ends fall exactly on voxel centres, where
+    # the span guesses are not certain and the exact tests decide
+    rng = np.random.default_rng(8)
+    box = (2.0, 1.0, 1.5)
+    shape = (32, 16, 24)  # h = 1/16
+    for _ in range(4):
+        n_balls = 30
+        x = rng.integers(-64, 128, size=(n_balls, 3)) / 32.0
+        r = rng.integers(1, 12, size=n_balls) / 32.0
+        ref = reference(x, r, box, shape)
+        assert _count_variants(x, r, box, shape=shape) == {(int((ref > 0).sum()), ref.size)}
+
+
+def test_covered_voxels_centres_on_the_window_faces():
+    # wrapped centres of 0 and of exactly the window side (a tiny negative coordinate wraps to box)
+    box = np.array([1.0, 1.0, 1.0])
+    shape = (20, 20, 20)
+    x = np.array([[-1e-17, 0.5, 0.5], [0.0, -0.0, 1.0], [0.3, 1e-300, -1e-300], [3.0, -2.0, 0.7]])
+    r = np.array([0.2, 0.15, 0.31, 0.12])
+    ref = reference(x, r, box, shape)
+    assert _count_variants(x, r, box, shape=shape) == {(int((ref > 0).sum()), ref.size)}
+
+
+@pytest.mark.parametrize("shape", [(2**24 + 8, 1, 2), (1, 2**24 + 8, 2)])
+def test_covered_voxels_very_long_axes(shape):
+    # more than 2^24 voxels along x (no certain span guesses: exact tests only) or y (untightened rows)
+    rng = np.random.default_rng(9)
+    box = np.array([s / 64.0 if s > 2 else 1.0 for s in shape])
+    x = rng.uniform(0.0, 1.0, size=(6, 3)) * box
+    r = rng.uniform(0.05, 0.3, size=6)
+    img = voxelize(x, r, box, shape=shape)
+    assert img.sum() > 0
+    for parallel in (False, True):
+        assert covered_voxels(x, r, box, shape=shape, parallel=parallel) == (int(img.sum()), img.size)
+
+
+def test_covered_voxels_empty_and_zero_radius():
+    assert covered_voxels(np.zeros((0, 3)), np.zeros(0), np.ones(3), shape=(4, 5, 6)) == (0, 120)
+    x = np.random.default_rng(1).uniform(0.0, 1.0, size=(20, 3))
+    assert covered_voxels(x, np.zeros(20), np.ones(3), shape=(8, 8, 8)) == (0, 512)
+
+
+def test_wrapped_centres_are_np_mod(monkeypatch):
+    import engine.voxel as vox
+
+    rng = np.random.default_rng(2)
+    b = np.array([100.0, 0.3, 56.49880587])
+    vals = np.concatenate([
+        rng.uniform(-3.0, 3.0, 3000), rng.uniform(-1.0001, 2.0001, 3000), rng.uniform(-1e9, 1e9, 300),
+        [0.0, -0.0, 1.0, -1.0, 2.0, -2.0, 3.0, -1e-300, -5e-324, 5e-324, 1e-17, -1e-17, 1e300, -1e300],
+    ])
+    x = np.stack([vals * b[0], vals * b[1], vals * b[2]], axis=1)
+    expected = np.mod(x, b)
+    for min_balls in (10**9, 0):  # serial, then the parallel chunks
+        monkeypatch.setattr(vox, "PARALLEL_MIN_BALLS", min_balls)
+        got = np.stack(vox._wrapped(x, np.ones(len(x)), b), axis=1)
+        np.testing.assert_array_equal(got.view(np.int64), expected.view(np.int64))
+    bad = x.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        vox._wrapped(bad, np.ones(len(x)), b)
+
+
+def test_counting_does_not_allocate_an_image():
+    # a 512^3 grid (a 128 MiB uint8 image): the count needs only per-slab bit sets (at most ~2 MiB each)
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import resource
+        import numpy as np
+        from engine.voxel import covered_voxels
+        rng = np.random.default_rng(0)
+        x = rng.uniform(0.0, 1.0, size=(3000, 3))
+        r = rng.uniform(0.01, 0.05, size=3000)
+        covered_voxels(x[:10], r[:10], np.ones(3), shape=(16, 16, 16))  # compile / load the kernels
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        covered, total = covered_voxels(x, r, np.ones(3), shape=(512, 512, 512))
+        after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        assert 0 < covered < total == 512**3
+        print((after - before) * 1024)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert int(out.stdout.split()[-1]) < 40 * 2**20
+
+
+def test_counting_same_with_one_and_two_threads():
+    rng = np.random.default_rng(32)
+    box = np.array([1.0, 1.3, 0.9])
+    x, r = random_system(rng, box, 1500, 0.02, 0.09)
+    old = numba.get_num_threads()
+    results = set()
+    try:
+        for n_threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(n_threads)
+            for parallel in (None, False, True):
+                results.add(covered_voxels(x, r, box, shape=(50, 61, 47), parallel=parallel))
+    finally:
+        numba.set_num_threads(old)
+    assert len(results) == 1
+    assert results == {(int(voxelize(x, r, box, shape=(50, 61, 47)).sum()), 50 * 61 * 47)}

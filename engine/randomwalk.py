@@ -19,7 +19,7 @@ from scipy.signal import lfilter
 from engine import distributions
 from engine.config import Config
 from engine.errors import ConfigError
-from engine.sampling import beta_orientations
+from engine.sampling import beta_orientations, pcg64_fill, pcg64_key
 from engine.system import FiberSystem
 
 # Random streams, one per quantity, spawned from the seed: changing how one
@@ -104,12 +104,17 @@ def _per_point_radii(cfg: Config, lengths: np.ndarray, rng: np.random.Generator)
     return out
 
 
-@njit(nogil=True, cache=True)
-def _rotate_fiber(x: np.ndarray, mu: np.ndarray, a: int, b: int, tx: float, ty: float, tz: float) -> None:
-    """Rotate balls a..b-1 about x[a] so that the chord points along t (Rodrigues)."""
-    cx = x[b - 1, 0] - x[a, 0]
-    cy = x[b - 1, 1] - x[a, 1]
-    cz = x[b - 1, 2] - x[a, 2]
+@njit(nogil=True, cache=True, error_model="numpy")
+def _rotate_chain(xf: np.ndarray, muf: np.ndarray, tx: float, ty: float, tz: float) -> None:
+    """Rotate one chain about its first ball so that its chord points along t (Rodrigues).
+
+    ``xf``, ``muf`` are the chain's centres and directions, flat (``3 k`` values, ball-major): the constant
+    stride lets the compiler vectorize the loop over the balls.
+    """
+    e = xf.shape[0] - 3
+    cx = xf[e] - xf[0]
+    cy = xf[e + 1] - xf[1]
+    cz = xf[e + 2] - xf[2]
     n = math.sqrt(cx * cx + cy * cy + cz * cz)
     if n == 0.0:
         return
@@ -148,108 +153,191 @@ def _rotate_fiber(x: np.ndarray, mu: np.ndarray, a: int, b: int, tx: float, ty: 
     r20 = -s * ky + omc * kx * kz
     r21 = s * kx + omc * ky * kz
     r22 = 1.0 + omc * (kz * kz - 1.0)
-    ox, oy, oz = x[a, 0], x[a, 1], x[a, 2]
-    for i in range(a, b):
-        px = x[i, 0] - ox
-        py = x[i, 1] - oy
-        pz = x[i, 2] - oz
-        x[i, 0] = ox + r00 * px + r01 * py + r02 * pz
-        x[i, 1] = oy + r10 * px + r11 * py + r12 * pz
-        x[i, 2] = oz + r20 * px + r21 * py + r22 * pz
-        px, py, pz = mu[i, 0], mu[i, 1], mu[i, 2]
-        mu[i, 0] = r00 * px + r01 * py + r02 * pz
-        mu[i, 1] = r10 * px + r11 * py + r12 * pz
-        mu[i, 2] = r20 * px + r21 * py + r22 * pz
+    ox, oy, oz = xf[0], xf[1], xf[2]
+    for i in range(xf.shape[0] // 3):
+        px = xf[3 * i] - ox
+        py = xf[3 * i + 1] - oy
+        pz = xf[3 * i + 2] - oz
+        xf[3 * i] = ox + r00 * px + r01 * py + r02 * pz
+        xf[3 * i + 1] = oy + r10 * px + r11 * py + r12 * pz
+        xf[3 * i + 2] = oz + r20 * px + r21 * py + r22 * pz
+        px, py, pz = muf[3 * i], muf[3 * i + 1], muf[3 * i + 2]
+        muf[3 * i] = r00 * px + r01 * py + r02 * pz
+        muf[3 * i + 1] = r10 * px + r11 * py + r12 * pz
+        muf[3 * i + 2] = r20 * px + r21 * py + r22 * pz
 
 
 @njit(nogil=True, cache=True)
-def _fiber_geometry(f, x, offsets, d, ang):
-    a = offsets[f]
-    b = offsets[f + 1]
-    for i in range(a, b - 1):
-        dx = x[i + 1, 0] - x[i, 0]
-        dy = x[i + 1, 1] - x[i, 1]
-        dz = x[i + 1, 2] - x[i, 2]
-        d[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
-    for i in range(a + 1, b - 1):
-        ax = x[i - 1, 0] - x[i, 0]
-        ay = x[i - 1, 1] - x[i, 1]
-        az = x[i - 1, 2] - x[i, 2]
-        bx = x[i + 1, 0] - x[i, 0]
-        by = x[i + 1, 1] - x[i, 1]
-        bz = x[i + 1, 2] - x[i, 2]
+def _chain_geometry(xf: np.ndarray, df: np.ndarray, angf: np.ndarray) -> None:
+    """``d_orig``, ``a_orig`` of one chain of ``k`` balls (see :func:`original_geometry`), ends included.
+
+    ``xf`` is the chain's centres, flat (``3 k`` values). The vector parts (cross and dot products, square
+    roots) run as loops of their own, ``atan2`` as a scalar loop; ``df`` holds the dot products meanwhile.
+    """
+    k = df.shape[0]
+    if k == 0:
+        return
+    for i in range(1, k - 1):
+        ax = xf[3 * i - 3] - xf[3 * i]
+        ay = xf[3 * i - 2] - xf[3 * i + 1]
+        az = xf[3 * i - 1] - xf[3 * i + 2]
+        bx = xf[3 * i + 3] - xf[3 * i]
+        by = xf[3 * i + 4] - xf[3 * i + 1]
+        bz = xf[3 * i + 5] - xf[3 * i + 2]
         cx = ay * bz - az * by
         cy = az * bx - ax * bz
         cz = ax * by - ay * bx
-        ang[i] = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+        angf[i] = math.sqrt(cx * cx + cy * cy + cz * cz)
+        df[i] = ax * bx + ay * by + az * bz
+    for i in range(1, k - 1):
+        angf[i] = math.atan2(angf[i], df[i])
+    angf[0] = math.pi
+    angf[k - 1] = math.pi
+    for i in range(k - 1):
+        dx = xf[3 * i + 3] - xf[3 * i]
+        dy = xf[3 * i + 4] - xf[3 * i + 1]
+        dz = xf[3 * i + 5] - xf[3 * i + 2]
+        df[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
+    df[k - 1] = 0.0
 
 
 WALK_GROUP = 8  # fibers walked in lockstep by one thread (independent chains keep the CPU busy)
 _U_EXP_SKIP = 2.0**-29  # for kappa >= 30 and u above this, u + (1-u) exp(-2 kappa) == u exactly
 
 
-@njit(nogil=True, cache=True)
-def _walk_group(g, x0, mu0, offsets, r, u, kappa1, kappa2, x, mu, d_out, ang_out):
+# rows of the per-group lane table (``_walk_group``): one float per lane each
+_CMX, _CMY, _CMZ, _M0X, _M0Y, _M0Z, _XX, _XY, _XZ, _MX, _MY, _MZ, _KAP, _U1, _LT, _BASE, _COS, _SIN, _H = range(19)
+_LANE_ROWS = 19
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _vmf_means(t, kappa1, kappa2):
+    """The vMF mean ``m`` and concentration of every lane: ``kap m = kappa1 mu0 + kappa2 mu_i`` (m = mu0 if 0)."""
+    L = WALK_GROUP
+    for lane in range(L):
+        m0x = t[_M0X * L + lane]
+        m0y = t[_M0Y * L + lane]
+        m0z = t[_M0Z * L + lane]
+        mx = kappa1 * m0x + kappa2 * t[_CMX * L + lane]
+        my = kappa1 * m0y + kappa2 * t[_CMY * L + lane]
+        mz = kappa1 * m0z + kappa2 * t[_CMZ * L + lane]
+        kap = math.sqrt(mx * mx + my * my + mz * mz)
+        pos = kap > 0.0
+        mx /= kap
+        my /= kap
+        mz /= kap
+        t[_MX * L + lane] = mx if pos else m0x
+        t[_MY * L + lane] = my if pos else m0y
+        t[_MZ * L + lane] = mz if pos else m0z
+        t[_KAP * L + lane] = kap
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def _walk_group(g, x0, mu0, offsets, rfib, fill_r, key, kappa1, kappa2, x, mu, r, d_out, ang_out):
     """Random walks of fibers ``g*WALK_GROUP ...``: each step is Wood's vMF draw of ``sampling.vmf_sample_one``
-    written out (the same arithmetic, so the same bits); the group's chains advance in lockstep."""
+    written out (the same arithmetic, so the same bits); the group's chains advance in lockstep.
+
+    The group's state lives in a lane table ``t[row * L + lane]``. Per step, a scalar loop over the lanes
+    makes the calls into libm (``cos``, ``sin``, the logarithm of ``vmf_w``); everything else (``w`` from
+    the logarithm, the perpendicular basis, the new direction and centre, the next step's vMF mean) is a
+    branch-free loop over the lanes that the compiler turns into SIMD code. SIMD lanes do the same IEEE
+    operations as scalar code (no fast-math, no contraction), so the bits are those of the scalar walk.
+    ``error_model="numpy"``: a division by a zero that the scalar code never divides by (idle lanes, the
+    branch not taken) gives inf/nan in a discarded lane instead of raising.
+
+    Ball ``i`` uses the uniforms ``2i, 2i+1`` of the walk stream (``key``, see ``sampling.pcg64_fill``), i.e.
+    row ``i`` of ``Generator.random((N, 2))``; they are drawn here, group by group. With ``fill_r`` the radii
+    ``r`` of the group's balls are set to ``rfib`` of their fiber first. Every ball of the group gets its
+    ``x``, ``mu``, ``r`` (with ``fill_r``) and, if ``d_out`` has N entries, ``d_out``, ``ang_out``.
+    """
+    L = WALK_GROUP
     nf = offsets.shape[0] - 1
-    f0 = g * WALK_GROUP
-    f1 = min(nf, f0 + WALK_GROUP)
+    f0 = g * L
+    f1 = min(nf, f0 + L)
+    a0 = offsets[f0]
+    u = np.empty((offsets[f1] - a0, 2))
+    pcg64_fill(key, 2 * a0, u.reshape(-1))
+    t = np.zeros(_LANE_ROWS * L)
+    start = np.zeros(L, dtype=np.int64)
+    steps = np.zeros(L, dtype=np.int64)  # balls - 1 of each lane (0: idle lane)
     longest = 0
     for f in range(f0, f1):
+        lane = f - f0
         a = offsets[f]
+        if fill_r:
+            r[a:offsets[f + 1]] = rfib[f]
         x[a, 0] = x0[f, 0]
         x[a, 1] = x0[f, 1]
         x[a, 2] = x0[f, 2]
         mu[a, 0] = mu0[f, 0]
         mu[a, 1] = mu0[f, 1]
         mu[a, 2] = mu0[f, 2]
-        if offsets[f + 1] - a > longest:
-            longest = offsets[f + 1] - a
+        start[lane] = a
+        steps[lane] = offsets[f + 1] - a - 1
+        if steps[lane] > longest:
+            longest = steps[lane]
+        t[_CMX * L + lane] = mu0[f, 0]
+        t[_CMY * L + lane] = mu0[f, 1]
+        t[_CMZ * L + lane] = mu0[f, 2]
+        t[_M0X * L + lane] = mu0[f, 0]
+        t[_M0Y * L + lane] = mu0[f, 1]
+        t[_M0Z * L + lane] = mu0[f, 2]
+        t[_XX * L + lane] = x0[f, 0]
+        t[_XY * L + lane] = x0[f, 1]
+        t[_XZ * L + lane] = x0[f, 2]
+    for lane in range(f1 - f0, L):  # idle lanes: any finite unit direction
+        t[_CMZ * L + lane] = 1.0
+        t[_M0Z * L + lane] = 1.0
     two_pi = 2.0 * math.pi
-    for j in range(longest - 1):
-        for f in range(f0, f1):
-            a = offsets[f]
-            if j >= offsets[f + 1] - a - 1:
+    _vmf_means(t, kappa1, kappa2)
+    for j in range(longest):
+        # --- the transcendental part of sampling.vmf_w(kap, 1 - u[i, 0]) and the azimuth (scalar):
+        # w = base + lt / kap, or 2 u - 1 for kap < 1e-12
+        for lane in range(L):
+            if j >= steps[lane]:
                 continue
-            i = a + j
-            m0x, m0y, m0z = mu0[f, 0], mu0[f, 1], mu0[f, 2]
-            mx = kappa1 * m0x + kappa2 * mu[i, 0]
-            my = kappa1 * m0y + kappa2 * mu[i, 1]
-            mz = kappa1 * m0z + kappa2 * mu[i, 2]
-            kap = math.sqrt(mx * mx + my * my + mz * mz)
-            if kap > 0.0:
-                mx /= kap
-                my /= kap
-                mz /= kap
-            else:
-                mx, my, mz = m0x, m0y, m0z
-            # --- sampling.vmf_w(kap, 1 - u[i, 0])
-            u1 = 1.0 - u[i, 0]
+            i = start[lane] + j
+            iu = i - a0
+            phi = two_pi * u[iu, 1]
+            t[_COS * L + lane] = math.cos(phi)
+            t[_SIN * L + lane] = math.sin(phi)
+            kap = t[_KAP * L + lane]
+            u1 = 1.0 - u[iu, 0]
+            t[_U1 * L + lane] = u1
             if kap < 1e-12:
-                w = 2.0 * u1 - 1.0
+                pass
             elif kap < 30.0:
-                w = -1.0 + math.log1p(u1 * math.expm1(2.0 * kap)) / kap
+                t[_BASE * L + lane] = -1.0
+                t[_LT * L + lane] = math.log1p(u1 * math.expm1(2.0 * kap))
             else:
                 uu = u1 if u1 > 1e-300 else 1e-300
+                t[_BASE * L + lane] = 1.0
                 if uu >= _U_EXP_SKIP:
-                    w = 1.0 + math.log(uu) / kap
+                    t[_LT * L + lane] = math.log(uu)
                 else:
-                    w = 1.0 + math.log(uu + (1.0 - uu) * math.exp(-2.0 * kap)) / kap
-            if w > 1.0:
-                w = 1.0
-            elif w < -1.0:
-                w = -1.0
-            # --- the rest of sampling.vmf_sample_one
+                    t[_LT * L + lane] = math.log(uu + (1.0 - uu) * math.exp(-2.0 * kap))
+            t[_H * L + lane] = 0.5 * r[i + 1]
+        # --- the rest of sampling.vmf_sample_one, the step, and the next step's vMF mean (SIMD over lanes)
+        for lane in range(L):
+            kap = t[_KAP * L + lane]
+            wt = 2.0 * t[_U1 * L + lane] - 1.0
+            wl = t[_BASE * L + lane] + t[_LT * L + lane] / kap
+            w = wt if kap < 1e-12 else wl
+            w = 1.0 if w > 1.0 else w
+            w = -1.0 if w < -1.0 else w
             sq = math.sqrt(max(0.0, 1.0 - w * w))
-            phi = two_pi * u[i, 1]
+            c = sq * t[_COS * L + lane]
+            d = sq * t[_SIN * L + lane]
+            mx = t[_MX * L + lane]
+            my = t[_MY * L + lane]
+            mz = t[_MZ * L + lane]
             ax, ay, az = abs(mx), abs(my), abs(mz)
-            if ax <= ay and ax <= az:
-                tx, ty, tz = 1.0, 0.0, 0.0
-            elif ay <= az:
-                tx, ty, tz = 0.0, 1.0, 0.0
-            else:
-                tx, ty, tz = 0.0, 0.0, 1.0
+            b1 = (ax <= ay) & (ax <= az)
+            b2 = (~b1) & (ay <= az)
+            b3 = ~(b1 | b2)
+            tx = 1.0 if b1 else 0.0
+            ty = 1.0 if b2 else 0.0
+            tz = 1.0 if b3 else 0.0
             e1x = my * tz - mz * ty
             e1y = mz * tx - mx * tz
             e1z = mx * ty - my * tx
@@ -260,60 +348,97 @@ def _walk_group(g, x0, mu0, offsets, r, u, kappa1, kappa2, x, mu, d_out, ang_out
             e2x = my * e1z - mz * e1y
             e2y = mz * e1x - mx * e1z
             e2z = mx * e1y - my * e1x
-            c = sq * math.cos(phi)
-            d = sq * math.sin(phi)
             vx = w * mx + c * e1x + d * e2x
             vy = w * my + c * e1y + d * e2y
             vz = w * mz + c * e1z + d * e2z
             nn = math.sqrt(vx * vx + vy * vy + vz * vz)
-            vx, vy, vz = vx / nn, vy / nn, vz / nn
-            mu[i + 1, 0] = vx
-            mu[i + 1, 1] = vy
-            mu[i + 1, 2] = vz
-            h = 0.5 * r[i + 1]
-            x[i + 1, 0] = x[i, 0] + h * vx
-            x[i + 1, 1] = x[i, 1] + h * vy
-            x[i + 1, 2] = x[i, 2] + h * vz
+            vx /= nn
+            vy /= nn
+            vz /= nn
+            t[_CMX * L + lane] = vx
+            t[_CMY * L + lane] = vy
+            t[_CMZ * L + lane] = vz
+            h = t[_H * L + lane]
+            t[_XX * L + lane] = t[_XX * L + lane] + h * vx
+            t[_XY * L + lane] = t[_XY * L + lane] + h * vy
+            t[_XZ * L + lane] = t[_XZ * L + lane] + h * vz
+            # next step: kappa m = kappa1 mu0 + kappa2 mu_{i+1}
+            m0x = t[_M0X * L + lane]
+            m0y = t[_M0Y * L + lane]
+            m0z = t[_M0Z * L + lane]
+            mx = kappa1 * m0x + kappa2 * vx
+            my = kappa1 * m0y + kappa2 * vy
+            mz = kappa1 * m0z + kappa2 * vz
+            kap = math.sqrt(mx * mx + my * my + mz * mz)
+            pos = kap > 0.0
+            mx /= kap
+            my /= kap
+            mz /= kap
+            t[_MX * L + lane] = mx if pos else m0x
+            t[_MY * L + lane] = my if pos else m0y
+            t[_MZ * L + lane] = mz if pos else m0z
+            t[_KAP * L + lane] = kap
+        for lane in range(L):
+            if j >= steps[lane]:
+                continue
+            i = start[lane] + j + 1
+            mu[i, 0] = t[_CMX * L + lane]
+            mu[i, 1] = t[_CMY * L + lane]
+            mu[i, 2] = t[_CMZ * L + lane]
+            x[i, 0] = t[_XX * L + lane]
+            x[i, 1] = t[_XY * L + lane]
+            x[i, 2] = t[_XZ * L + lane]
+    x1 = x.reshape(-1)
+    mu1 = mu.reshape(-1)
     for f in range(f0, f1):
         a = offsets[f]
         b = offsets[f + 1]
         if b - a >= 2:
-            _rotate_fiber(x, mu, a, b, mu0[f, 0], mu0[f, 1], mu0[f, 2])
+            _rotate_chain(x1[3 * a:3 * b], mu1[3 * a:3 * b], mu0[f, 0], mu0[f, 1], mu0[f, 2])
         if d_out.shape[0] == x.shape[0]:
-            _fiber_geometry(f, x, offsets, d_out, ang_out)
+            _chain_geometry(x1[3 * a:3 * b], d_out[a:b], ang_out[a:b])
 
 
 @njit(nogil=True, cache=True, parallel=True)
-def _walk(x0: np.ndarray, mu0: np.ndarray, offsets: np.ndarray, r: np.ndarray, u: np.ndarray,
-          kappa1: float, kappa2: float, x: np.ndarray, mu: np.ndarray, d: np.ndarray, ang: np.ndarray) -> None:
-    """Random walks of all fibers; each group of fibers writes only its own balls.
+def _walk(x0: np.ndarray, mu0: np.ndarray, offsets: np.ndarray, rfib: np.ndarray, fill_r: bool, key: np.ndarray,
+          kappa1: float, kappa2: float, x: np.ndarray, mu: np.ndarray, r: np.ndarray, d: np.ndarray,
+          ang: np.ndarray) -> None:
+    """Random walks of all fibers; each group of fibers writes only its own balls (see :func:`_walk_group`).
 
     With ``d``, ``ang`` of N entries it also fills the original geometry (see :func:`original_geometry`);
-    pass empty arrays to skip that.
+    pass empty arrays to skip that. The outputs need no initial values.
     """
     ng = (offsets.shape[0] - 1 + WALK_GROUP - 1) // WALK_GROUP
     for g in prange(ng):
-        _walk_group(g, x0, mu0, offsets, r, u, kappa1, kappa2, x, mu, d, ang)
+        _walk_group(g, x0, mu0, offsets, rfib, fill_r, key, kappa1, kappa2, x, mu, r, d, ang)
 
 
 @njit(nogil=True, cache=True)
-def _walk_ser(x0, mu0, offsets, r, u, kappa1, kappa2, x, mu, d, ang):
+def _walk_ser(x0, mu0, offsets, rfib, fill_r, key, kappa1, kappa2, x, mu, r, d, ang):
     """Serial twin of :func:`_walk` (the same bits; no thread wake-ups for small systems)."""
     ng = (offsets.shape[0] - 1 + WALK_GROUP - 1) // WALK_GROUP
     for g in range(ng):
-        _walk_group(g, x0, mu0, offsets, r, u, kappa1, kappa2, x, mu, d, ang)
+        _walk_group(g, x0, mu0, offsets, rfib, fill_r, key, kappa1, kappa2, x, mu, r, d, ang)
 
 
 @njit(nogil=True, cache=True, parallel=True)
 def _geometry_par(x, offsets, d, ang):
+    """:func:`original_geometry` of every fiber, one fiber per iteration."""
+    x1 = x.reshape(-1)
     for f in prange(offsets.shape[0] - 1):
-        _fiber_geometry(f, x, offsets, d, ang)
+        a = offsets[f]
+        b = offsets[f + 1]
+        _chain_geometry(x1[3 * a:3 * b], d[a:b], ang[a:b])
 
 
 @njit(nogil=True, cache=True)
 def _geometry_ser(x, offsets, d, ang):
+    """Serial twin of :func:`_geometry_par`."""
+    x1 = x.reshape(-1)
     for f in range(offsets.shape[0] - 1):
-        _fiber_geometry(f, x, offsets, d, ang)
+        a = offsets[f]
+        b = offsets[f + 1]
+        _chain_geometry(x1[3 * a:3 * b], d[a:b], ang[a:b])
 
 
 def original_geometry(x: np.ndarray, offsets: np.ndarray, parallel: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -363,29 +488,33 @@ def random_walk(cfg: Config) -> FiberSystem:
         seqs = _per_point_radii(cfg, lengths, rngs[STREAM_RPOINT])
         counts = np.array([len(s) for s in seqs], dtype=np.int64)
         r = np.concatenate(seqs) if seqs else np.zeros(0)
+        r_max = float(r.max()) if len(r) else 0.0
     else:
-        steps = np.floor(2.0 * lengths / rfib + 0.5).astype(np.int64)
-        counts = steps + 1
-        r = np.repeat(rfib, counts)
+        counts = np.floor(2.0 * lengths / rfib + 0.5).astype(np.int64) + 1
+        r = None  # filled by the walk kernel: rfib repeated counts times
+        r_max = float(rfib.max()) if nf else 0.0  # every fiber has >= 1 ball
     offsets = np.zeros(nf + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     n = int(offsets[-1])
     if n > 0:
-        reach = cfg.packing.softshell * 2.0 * float(r.max())  # the interaction distance (SPEC 3.1)
+        reach = cfg.packing.softshell * 2.0 * r_max  # the interaction distance (SPEC 3.1)
         if np.any(box < 2.0 * reach):
             raise ConfigError("window.size", cfg.window.size,
                               f"is below twice the interaction distance softshell x 2 r_max = {reach:.6g} "
-                              f"(needs >= {2*reach:.6g}) for the drawn radii (r_max = {float(r.max()):.6g})")
+                              f"(needs >= {2*reach:.6g}) for the drawn radii (r_max = {r_max:.6g})")
     mu0 = beta_orientations(rngs[STREAM_ORIENT], nf, cfg.orientation.beta, cfg.axis)
     x0 = rngs[STREAM_START].random((nf, 3)) * box
-    u = rngs[STREAM_WALK].random((n, 2))
+    # the walk draws its uniforms itself: row i of rngs[STREAM_WALK].random((n, 2)) for ball i
+    key = pcg64_key(rngs[STREAM_WALK].bit_generator)
     x = np.empty((n, 3))
     mu = np.empty((n, 3))
+    fill_r = r is None
+    if fill_r:
+        r = np.empty(n)
+    d_orig = np.empty(n)
+    a_orig = np.empty(n)
     if n > 0:
-        d_orig = np.zeros(n)
-        a_orig = np.full(n, math.pi)
         walk = _walk if n >= PARALLEL_MIN_BALLS else _walk_ser
-        walk(x0, mu0, offsets, r, u, float(cfg.bending.kappa1), float(cfg.bending.kappa2), x, mu, d_orig, a_orig)
-    else:
-        d_orig, a_orig = np.zeros(0), np.zeros(0)
+        walk(x0, mu0, offsets, np.ascontiguousarray(rfib, dtype=np.float64), fill_r, key,
+             float(cfg.bending.kappa1), float(cfg.bending.kappa2), x, mu, r, d_orig, a_orig)
     return FiberSystem(x, r, mu, offsets, box, mu0, d_orig, a_orig)

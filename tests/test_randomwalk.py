@@ -275,3 +275,167 @@ def test_thread_count_does_not_change_the_walk():
     b = random_walk(cfg)
     for u, v in zip(_arrays(a), _arrays(b)):
         assert u.tobytes() == v.tobytes()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# bit-exact reference: the walk of SPEC 2.3/2.4 as plain scalar Python
+
+
+def _scalar_step(m0, mu, k1, k2, u0, u1, h, x):
+    """One step: SPEC 2.3 written as scalar Python (Wood's sampler as in ``sampling.vmf_sample_one``)."""
+    mx = k1 * m0[0] + k2 * mu[0]
+    my = k1 * m0[1] + k2 * mu[1]
+    mz = k1 * m0[2] + k2 * mu[2]
+    kap = math.sqrt(mx * mx + my * my + mz * mz)
+    if kap > 0.0:
+        mx, my, mz = mx / kap, my / kap, mz / kap
+    else:
+        mx, my, mz = m0
+    u = 1.0 - u0
+    if kap < 1e-12:
+        w = 2.0 * u - 1.0
+    elif kap < 30.0:
+        w = -1.0 + math.log1p(u * math.expm1(2.0 * kap)) / kap
+    else:
+        uu = max(u, 1e-300)
+        w = 1.0 + math.log(uu + (1.0 - uu) * math.exp(-2.0 * kap)) / kap
+    w = min(1.0, max(-1.0, w))
+    sq = math.sqrt(max(0.0, 1.0 - w * w))
+    phi = 2.0 * math.pi * u1
+    ax, ay, az = abs(mx), abs(my), abs(mz)
+    if ax <= ay and ax <= az:
+        tx, ty, tz = 1.0, 0.0, 0.0
+    elif ay <= az:
+        tx, ty, tz = 0.0, 1.0, 0.0
+    else:
+        tx, ty, tz = 0.0, 0.0, 1.0
+    e1 = (my * tz - mz * ty, mz * tx - mx * tz, mx * ty - my * tx)
+    n = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    e1 = (e1[0] / n, e1[1] / n, e1[2] / n)
+    e2 = (my * e1[2] - mz * e1[1], mz * e1[0] - mx * e1[2], mx * e1[1] - my * e1[0])
+    c = sq * math.cos(phi)
+    d = sq * math.sin(phi)
+    v = [w * mm + c * a + d * b for mm, a, b in zip((mx, my, mz), e1, e2)]
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    v = [a / n for a in v]
+    return v, [xx + h * a for xx, a in zip(x, v)]
+
+
+def _scalar_rotation(x, mu, t):
+    """SPEC 2.4 (Rodrigues about the first ball), in place on lists of 3-lists."""
+    c = [x[-1][k] - x[0][k] for k in range(3)]
+    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    if n == 0.0:
+        return
+    c = [a / n for a in c]
+    v = (c[1] * t[2] - c[2] * t[1], c[2] * t[0] - c[0] * t[2], c[0] * t[1] - c[1] * t[0])
+    s = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    cs = c[0] * t[0] + c[1] * t[1] + c[2] * t[2]
+    if s < 1e-15:
+        if cs > 0.0:
+            return
+        tx, ty, tz = t
+        if abs(tx) <= abs(ty) and abs(tx) <= abs(tz):
+            p = (0.0, -tz, ty)
+        elif abs(ty) <= abs(tz):
+            p = (tz, 0.0, -tx)
+        else:
+            p = (-ty, tx, 0.0)
+        pn = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+        kx, ky, kz = p[0] / pn, p[1] / pn, p[2] / pn
+        s, cs = 0.0, -1.0
+    else:
+        kx, ky, kz = v[0] / s, v[1] / s, v[2] / s
+    o = 1.0 - cs
+    R = ((1.0 + o * (kx * kx - 1.0), -s * kz + o * kx * ky, s * ky + o * kx * kz),
+         (s * kz + o * kx * ky, 1.0 + o * (ky * ky - 1.0), -s * kx + o * ky * kz),
+         (-s * ky + o * kx * kz, s * kx + o * ky * kz, 1.0 + o * (kz * kz - 1.0)))
+    ox, oy, oz = x[0]
+    for i in range(len(x)):
+        p = (x[i][0] - ox, x[i][1] - oy, x[i][2] - oz)
+        x[i] = [(ox, oy, oz)[k] + R[k][0] * p[0] + R[k][1] * p[1] + R[k][2] * p[2] for k in range(3)]
+        q = mu[i]
+        mu[i] = [R[k][0] * q[0] + R[k][1] * q[1] + R[k][2] * q[2] for k in range(3)]
+
+
+def _scalar_geometry(x):
+    k = len(x)
+    d = [0.0] * k
+    a = [math.pi] * k
+    for i in range(k - 1):
+        e = [x[i + 1][j] - x[i][j] for j in range(3)]
+        d[i] = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    for i in range(1, k - 1):
+        p = [x[i - 1][j] - x[i][j] for j in range(3)]
+        q = [x[i + 1][j] - x[i][j] for j in range(3)]
+        c = (p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0])
+        a[i] = math.atan2(math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]),
+                          p[0] * q[0] + p[1] * q[1] + p[2] * q[2])
+    return d, a
+
+
+def scalar_walk(cfg: Config, r: np.ndarray, offsets: np.ndarray):
+    """x, mu, d_orig, a_orig of the walk from the engine's streams, ball by ball in plain Python."""
+    rngs = streams(cfg.seed)
+    nf = len(offsets) - 1
+    n = int(offsets[-1])
+    mu0 = beta_orientations(rngs[STREAM_ORIENT], nf, cfg.orientation.beta, cfg.axis)
+    x0 = rngs[STREAM_START].random((nf, 3)) * np.asarray(cfg.window.size)
+    u = rngs[STREAM_WALK].random((n, 2)).tolist()
+    k1, k2 = float(cfg.bending.kappa1), float(cfg.bending.kappa2)
+    out = [np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n)]
+    rr = r.tolist()
+    for f in range(nf):
+        a, b = int(offsets[f]), int(offsets[f + 1])
+        m0 = tuple(mu0[f].tolist())
+        xs, mus = [x0[f].tolist()], [list(m0)]
+        for i in range(a, b - 1):
+            v, xn = _scalar_step(m0, mus[-1], k1, k2, u[i][0], u[i][1], 0.5 * rr[i + 1], xs[-1])
+            mus.append(v)
+            xs.append(xn)
+        if b - a >= 2:
+            _scalar_rotation(xs, mus, m0)
+        d, ang = _scalar_geometry(xs)
+        out[0][a:b], out[1][a:b], out[2][a:b], out[3][a:b] = xs, mus, d, ang
+    return out
+
+
+@pytest.mark.parametrize("over", [
+    {},  # fixed radius, 12 fibers: one full group of 8 lanes and a partial one
+    {"bending__kappa1": 10.0, "bending__kappa2": 100.0},  # the paper's values: kappa >= 30 branch
+    {"bending__kappa1": 0.0, "bending__kappa2": 0.0},  # kappa = 0: uniform steps
+    {"bending__kappa1": 1.0, "bending__kappa2": 4.0},  # kappa < 30 branch
+    {"bending__kappa1": 1e6, "bending__kappa2": 1e6, "orientation__beta": 10.0},
+    {"bending__kappa1": 0.0, "bending__kappa2": 1e6, "orientation__axis": [1.0, 2.0, -0.5]},
+    {"fibers__radius_mode": "per_fiber", "fibers__radius": {"dist": "uniform", "low": 0.8, "high": 2.5},
+     "fibers__length": {"dist": "gamma", "mean": 15.0, "sd": 9.0}, "fibers__count": 29},  # lanes of unequal length
+    {"fibers__radius_mode": "per_point", "fibers__radius": {"dist": "lognormal", "mean": 1.5, "sd": 0.3},
+     "fibers__count": 17, "orientation__beta": 0.1},
+    {"fibers__length": 0.2, "fibers__count": 9},  # one-ball chains
+])
+def test_walk_has_the_bits_of_the_scalar_walk(over):
+    cfg = small_cfg(**over)
+    s = random_walk(cfg)
+    x, mu, d, a = scalar_walk(cfg, s.r, s.offsets)
+    assert s.x.tobytes() == x.tobytes()
+    assert s.mu.tobytes() == mu.tobytes()
+    assert s.d_orig.tobytes() == d.tobytes()
+    assert s.a_orig.tobytes() == a.tobytes()
+
+
+def test_parallel_and_serial_walks_same_bits(monkeypatch):
+    import engine.randomwalk as rw
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread on this machine")
+    cfg = small_cfg(fibers__count=300, fibers__length={"dist": "uniform", "low": 5.0, "high": 40.0},
+                    fibers__radius_mode="per_fiber", fibers__radius={"dist": "uniform", "low": 1.0, "high": 1.6},
+                    window__size=[90.0, 80.0, 100.0])
+    runs = []
+    for limit, threads in ((10**12, 1), (0, 1), (0, 2)):
+        monkeypatch.setattr(rw, "PARALLEL_MIN_BALLS", limit)
+        numba.set_num_threads(threads)
+        runs.append(random_walk(cfg))
+    for s in runs[1:]:
+        for u, v in zip(_arrays(runs[0]), _arrays(s)):
+            assert u.tobytes() == v.tobytes()

@@ -3,7 +3,8 @@
 Every check compares a sample with an independent closed form (CDF, mean) by a
 Kolmogorov-Smirnov test or within a few standard errors computed from the sample.
 Seeds are fixed, so the tests are deterministic; the thresholds are loose enough
-that they would also hold for almost every other seed.
+that they would also hold for almost every other seed. The in-kernel PCG64
+stream is compared bit for bit with numpy's own generator.
 """
 
 from __future__ import annotations
@@ -15,7 +16,16 @@ import pytest
 from scipy import integrate, stats
 
 from engine import distributions
-from engine.sampling import beta_cdf_u, beta_orientations, rotation_matrix, vmf_mean_cosine, vmf_sample
+from engine.sampling import (
+    beta_cdf_u,
+    beta_orientations,
+    pcg64_fill,
+    pcg64_jump,
+    pcg64_key,
+    rotation_matrix,
+    vmf_mean_cosine,
+    vmf_sample,
+)
 
 KS_P = 1e-3  # reject only on strong evidence (fixed seeds: deterministic)
 
@@ -234,3 +244,52 @@ def test_ppf_edges_positive_and_finite():
         assert np.all(np.isfinite(x)), spec
         assert np.all(x > 0), spec
         assert np.all(np.diff(x) >= 0), spec  # a quantile function is monotone
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# numpy's PCG64 stream inside numba kernels
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 2**63 - 1])
+def test_pcg64_fill_is_numpys_stream_from_any_position(seed):
+    bg = np.random.PCG64(np.random.SeedSequence(seed).spawn(6)[4])
+    key = pcg64_key(bg)
+    ref = np.random.Generator(bg).random(5000)
+    for start in (0, 1, 2, 3, 4, 5, 17, 1000, 4093):
+        for n in (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 63, 900):
+            n = min(n, len(ref) - start)
+            out = np.full(n, -1.0)
+            pcg64_fill(key, start, out)
+            assert out.tobytes() == ref[start:start + n].tobytes(), (start, n)
+
+
+def test_pcg64_key_does_not_advance_and_far_jumps_agree():
+    g = np.random.Generator(np.random.PCG64(12))
+    key = pcg64_key(g.bit_generator)
+    st = g.bit_generator.state
+    far = 3 * 10**9 + 7  # beyond 2^31, as for a system of 1e9 balls
+    out = np.empty(3)
+    pcg64_fill(key, far, out)
+    assert g.bit_generator.state == st
+    g.bit_generator.advance(far)
+    assert out.tobytes() == g.random(3).tobytes()
+
+
+def test_pcg64_jump_composes():
+    key = pcg64_key(np.random.PCG64(5))
+    m = (1 << 64) - 1
+    inc = (int(key[2]) << 64) | int(key[3])
+
+    def affine(k):
+        ah, al, ch, cl = pcg64_jump(np.uint64(k), key[2], key[3])
+        return (int(ah) << 64) | int(al), (int(ch) << 64) | int(cl)
+
+    a1, c1 = affine(1)
+    assert a1 == 0x2360ED051FC65DA44385DF649FCCF645 and c1 == inc
+    a5, c5 = affine(5)
+    a2, c2 = affine(2)
+    a3, c3 = affine(3)
+    # s -> a3 (a2 s + c2) + c3
+    assert a5 == (a3 * a2) & ((m << 64) | m)
+    assert c5 == (a3 * c2 + c3) & ((m << 64) | m)
+    assert affine(0) == (1, 0)

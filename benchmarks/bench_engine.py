@@ -13,6 +13,9 @@ Figures (``run(quick)`` returns them; every timing is a median over repeats, aft
 * ``converge_{preset}_s`` / ``_steps``: ``Packer.run`` + ``finish`` of a preset (table1-beta1,
   chi25-iso), the walk not included; ``converge_table1-beta1_noest_s`` the same with
   ``estimators.every = 0`` (estimator records every 10 steps are a large part of that run).
+* ``protocol_{protocol}_{preset}_s`` / ``_steps`` / ``_volume_fraction``: walk + packing + end step of a
+  preset with an opt-in protocol of ``fiberstudio reproduce`` (``orient`` for table1-beta1, ``fast`` for
+  chi25-iso, where the paper's scheme does not converge); same acceptance, reported separately.
 * ``pack_peak_bytes_per_ball``: peak memory of packing per ball: the system's arrays (``x, r, mu, offsets,
   mu0, d_orig, a_orig, fiber_id``) plus the ``tracemalloc`` peak (numpy allocations: the packer's buffers,
   the neighbour list and its build scratch) over steps with several list rebuilds, on 200k balls;
@@ -145,6 +148,17 @@ def converge_figure(name: str, every: int | None = None) -> dict:
     pk.run()
     status = pk.finish()
     return {"s": time.perf_counter() - t0, "steps": pk.step_count, "status": status, "n_balls": system.n_balls}
+
+
+def protocol_figure(name: str, protocol: str) -> dict:
+    """Seconds (random walk, packing, end step; no file writing) and steps of a preset packed with an opt-in
+    protocol of ``fiberstudio reproduce`` (reported separately from the paper's scheme)."""
+    from engine.presets import preset
+    from fiberstudio.reproduce.protocols import run_protocol
+
+    res = run_protocol(preset(name), protocol)
+    return {"s": res.seconds, "steps": res.report["steps"], "status": res.status,
+            "volume_fraction": res.report["final"]["volume_fraction"]}
 
 
 def memory_figure(n_balls: int = 200_000, steps: int = 12) -> dict:
@@ -301,6 +315,12 @@ def run(quick: bool = False, plot: str | None = None) -> dict[str, float]:
         out[f"converge_{name}_ok"] = float(c["status"] == "converged")
     c = converge_figure("table1-beta1", every=0)
     out["converge_table1-beta1_noest_s"] = c["s"]
+    for name, proto in (("table1-beta1", "orient"),) if quick else (("table1-beta1", "orient"), ("chi25-iso", "fast")):
+        c = protocol_figure(name, proto)
+        out[f"protocol_{proto}_{name}_s"] = c["s"]
+        out[f"protocol_{proto}_{name}_steps"] = float(c["steps"])
+        out[f"protocol_{proto}_{name}_ok"] = float(c["status"] == "converged")
+        out[f"protocol_{proto}_{name}_volume_fraction"] = c["volume_fraction"]
     m = memory_figure(50_000 if quick else 200_000)
     out["pack_peak_bytes_per_ball"] = m["peak_bytes_per_ball"]
     out["pack_system_bytes_per_ball"] = m["system_bytes_per_ball"]

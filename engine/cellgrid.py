@@ -22,10 +22,22 @@ import os
 # before the OpenMP runtime starts, i.e. before the first parallel kernel runs.
 os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit, prange  # noqa: E402
 
 from engine.errors import ConfigError
+
+try:  # trailing zero bits of a uint64 (one instruction)
+    from numba.cpython.unsafe.numbers import trailing_zeros
+except ImportError:  # pragma: no cover - should numba move it: a de Bruijn sequence
+    _DEBRUIJN64 = np.array([0, 1, 48, 2, 57, 49, 28, 3, 61, 58, 50, 42, 38, 29, 17, 4, 62, 55, 59, 36, 53, 51, 43, 22,
+                            45, 39, 33, 30, 24, 18, 12, 5, 63, 47, 56, 27, 60, 41, 37, 16, 54, 35, 52, 21, 44, 32, 23,
+                            11, 46, 26, 40, 15, 34, 20, 31, 10, 25, 14, 19, 9, 13, 8, 7, 6], dtype=np.uint64)
+
+    @njit(nogil=True, cache=True)
+    def trailing_zeros(v):
+        return _DEBRUIJN64[((v & (~v + np.uint64(1))) * np.uint64(0x03F79D71B4CB0A89)) >> np.uint64(58)]
 
 
 def grid_dims(box: np.ndarray, cutoff: float) -> np.ndarray:
@@ -259,13 +271,21 @@ def brute_force_pairs(x: np.ndarray, box: np.ndarray, cutoff: float) -> np.ndarr
 # state. A run may also cover a few balls that are farther than ``rl`` (``RUN_GAP`` merges nearby runs);
 # they never interact and add nothing.
 #
-# Build: a counting sort by cell (cells >= rl, float32 wrapped copies of the centres); then, per cell, the
-# balls of its 27 neighbour cells are gathered once into a local buffer shifted to the right periodic image,
-# and each ball of the cell scans that buffer without branches, turns its hits into sorted, merged runs and
-# writes them to its chunk's part of the run arrays (chunks of cells in parallel; a ball that does not fit
-# in its chunk's room goes to a spill area written by a second, small pass).
+# Build: a counting sort by cell (cells >= rl, z fastest in memory; float32 wrapped copies of the centres,
+# axis-major). Cells are taken line by line along x. The 27 neighbours of a cell are three *columns* (the
+# 3 x 3 cells across y and z at x - 1, x, x + 1). A column is gathered once, shifted to the periodic image next
+# to its line, and put in ascending ball index (a cell's balls are ascending, so a column comes in pieces of
+# consecutive indices and only the pieces are ranked); it serves the three cells of the line it touches. Each
+# ball of the cell scans the three columns without branches into bit masks of its hits. A column being
+# ascending, a run of the list is a run of hits each of which *links* to the one before (consecutive index,
+# same image: a bit mask made with the column), so the runs of a column take a few bit operations, not a step
+# per hit; the three columns' runs are merged by first ball, joining neighbours (``RUN_GAP``), and written to
+# the chunk's part of the run arrays (chunks of whole lines in parallel; a ball that does not fit in its
+# chunk's room goes to a spill area written by a second, small pass). Single-cell axes (nearest image per
+# candidate) and centres many periods apart take a slower path that merges the hits themselves.
 
 LIST_BLOCK = 1024
+RANK_SORT_MAX = 64
 RUN_GAP = 2
 MAX_RUN = 255
 KBIAS = 128
@@ -290,228 +310,623 @@ def list_grid(box: np.ndarray, rl: float, n_balls: int | None = None) -> np.ndar
 
 
 @njit(nogil=True, cache=True)
-def _list_sort(x, box, dims, cell_start, order, xs, ns, cell_of, cursor):
-    """Counting sort of the centres by periodic cell; ``xs`` wrapped centres, ``ns`` their periods, in that order.
+def _list_sort(x, box, dims, cell_start, order, xs, ns, cell_of):
+    """Counting sort of the centres by periodic cell; ``xs[a]`` wrapped centres, ``ns[a]`` their periods, in that
+    order (axis-major: ``xs`` and ``ns`` are (3, N)).
 
-    ``cell_of`` (N) and ``cursor`` (cells) are scratch. Returns the largest ``|x|`` component.
+    ``cell_of`` (N) is scratch. Returns the largest ``|x|`` component.
     """
     n = x.shape[0]
-    nx, ny = dims[0], dims[1]
     ncell = dims[0] * dims[1] * dims[2]
     for c in range(ncell + 1):
         cell_start[c] = 0
+    ib0, ib1, ib2 = 1.0 / box[0], 1.0 / box[1], 1.0 / box[2]
+    ih0, ih1, ih2 = dims[0] / box[0], dims[1] / box[1], dims[2] / box[2]
+    m0, m1, m2 = dims[0] - 1, dims[1] - 1, dims[2] - 1
     xmax = 0.0
     for i in range(n):
-        c = 0
-        for a in range(3):
-            if abs(x[i, a]) > xmax:
-                xmax = abs(x[i, a])
-            na = dims[a]
-            w = math.floor(x[i, a] / box[a])
-            v = x[i, a] - w * box[a]
-            j = int(v / (box[a] / na))
-            if j < 0:
-                j = 0
-            elif j > na - 1:
-                j = na - 1
-            if a == 0:
-                c = j
-            elif a == 1:
-                c += j * nx
-            else:
-                c += j * nx * ny
+        # z fastest: c = (ix * ny + iy) * nz + iz
+        xa, xb, xc = x[i, 0], x[i, 1], x[i, 2]
+        xmax = max(xmax, max(abs(xa), max(abs(xb), abs(xc))))
+        ja = min(max(int((xa - math.floor(xa * ib0) * box[0]) * ih0), 0), m0)
+        jb = min(max(int((xb - math.floor(xb * ib1) * box[1]) * ih1), 0), m1)
+        jc = min(max(int((xc - math.floor(xc * ib2) * box[2]) * ih2), 0), m2)
+        c = (ja * dims[1] + jb) * dims[2] + jc
         cell_of[i] = c
         cell_start[c + 1] += 1
     for c in range(ncell):
         cell_start[c + 1] += cell_start[c]
-    for c in range(ncell):
-        cursor[c] = cell_start[c]
+    # fill (stable): cell_start[c] serves as the cursor of cell c, which ends at the start of cell c + 1
     for i in range(n):
         c = cell_of[i]
-        k = cursor[c]
+        k = cell_start[c]
         order[k] = i
-        for a in range(3):
-            w = math.floor(x[i, a] / box[a])
-            xs[k, a] = x[i, a] - w * box[a]
-            ns[k, a] = w
-        cursor[c] = k + 1
+        w = math.floor(x[i, 0] * ib0)
+        xs[0, k] = x[i, 0] - w * box[0]
+        ns[0, k] = w
+        w = math.floor(x[i, 1] * ib1)
+        xs[1, k] = x[i, 1] - w * box[1]
+        ns[1, k] = w
+        w = math.floor(x[i, 2] * ib2)
+        xs[2, k] = x[i, 2] - w * box[2]
+        ns[2, k] = w
+        cell_start[c] = k + 1
+    for c in range(ncell, 0, -1):
+        cell_start[c] = cell_start[c - 1]
+    cell_start[0] = 0
+    return xmax
+
+
+@njit(nogil=True, cache=True, parallel=True)
+def _list_sort_par(x, box, dims, cell_start, order, xs, ns, cell_of, hist):
+    """``_list_sort`` in ``hist.shape[0]`` blocks of balls in parallel (``hist`` (blocks, cells + 1) scratch);
+    the same result: the stable counting sort is unique."""
+    n = x.shape[0]
+    nb = hist.shape[0]
+    ncell = dims[0] * dims[1] * dims[2]
+    ib0, ib1, ib2 = 1.0 / box[0], 1.0 / box[1], 1.0 / box[2]
+    ih0, ih1, ih2 = dims[0] / box[0], dims[1] / box[1], dims[2] / box[2]
+    m0, m1, m2 = dims[0] - 1, dims[1] - 1, dims[2] - 1
+    xmb = np.zeros(nb)
+    for b in prange(nb):
+        lo = n * b // nb
+        hi = n * (b + 1) // nb
+        for c in range(ncell + 1):
+            hist[b, c] = 0
+        xmax = 0.0
+        for i in range(lo, hi):
+            xa, xb, xc = x[i, 0], x[i, 1], x[i, 2]
+            xmax = max(xmax, max(abs(xa), max(abs(xb), abs(xc))))
+            ja = min(max(int((xa - math.floor(xa * ib0) * box[0]) * ih0), 0), m0)
+            jb = min(max(int((xb - math.floor(xb * ib1) * box[1]) * ih1), 0), m1)
+            jc = min(max(int((xc - math.floor(xc * ib2) * box[2]) * ih2), 0), m2)
+            c = (ja * dims[1] + jb) * dims[2] + jc
+            cell_of[i] = c
+            hist[b, c + 1] += 1
+        xmb[b] = xmax
+    # cell starts, and each block's first slot per cell (blocks in ball order: stable)
+    cell_start[0] = 0
+    run = 0
+    for c in range(ncell):
+        for b in range(nb):
+            k = hist[b, c + 1]
+            hist[b, c + 1] = run
+            run += k
+        cell_start[c + 1] = run
+    for b in prange(nb):
+        lo = n * b // nb
+        hi = n * (b + 1) // nb
+        for i in range(lo, hi):
+            c = cell_of[i]
+            k = hist[b, c + 1]
+            order[k] = i
+            w = math.floor(x[i, 0] * ib0)
+            xs[0, k] = x[i, 0] - w * box[0]
+            ns[0, k] = w
+            w = math.floor(x[i, 1] * ib1)
+            xs[1, k] = x[i, 1] - w * box[1]
+            ns[1, k] = w
+            w = math.floor(x[i, 2] * ib2)
+            xs[2, k] = x[i, 2] - w * box[2]
+            ns[2, k] = w
+            hist[b, c + 1] = k + 1
+    xmax = 0.0
+    for b in range(nb):
+        xmax = max(xmax, xmb[b])
     return xmax
 
 
 @njit(nogil=True, cache=True)
 def _list_chunk(ch, chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, related_path, rl,
-                mcap, bcap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill):
+                check_k, ccap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill):
     """Runs of the balls in the cells ``chunks[ch]:chunks[ch+1]``, written to ``base[ch]:lim[ch]``.
 
     A ball whose runs do not fit any more is left out (``rpos[p] = -1``); ``spill[ch]`` counts their runs
     and a second call with ``redo`` set writes only those balls (to the spill area the caller gives).
-
-    For every cell the balls of its (up to 27) neighbour cells are gathered once, shifted to the periodic
-    image next to the cell, into a local buffer; every ball of the cell then scans that buffer without
-    branches. ``rpos[p]``/``rcnt[p]`` get where ball p's runs are; ``need[ch]`` the number of runs of the
-    chunk (written only while they fit), or -1 (image shift beyond 8 bits), -2 (more than ``mcap`` pieces
-    for one ball) or -3 (more than ``bcap`` candidates for one cell).
+    ``rpos[p]``/``rcnt[p]`` get where ball p's runs are; ``need[ch]`` the number of runs of the chunk
+    (written only while they fit), or -1 (image shift beyond 8 bits) or -3 (more than ``ccap`` balls in
+    one column). ``check_k``: whether image shifts can exceed 8 bits (centres many periods apart).
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     lx, ly, lz = box[0], box[1], box[2]
-    ilx, ily, ilz = 1.0 / lx, 1.0 / ly, 1.0 / lz
+    lxf, lyf, lzf = np.float32(lx), np.float32(ly), np.float32(lz)
+    ilxf, ilyf, ilzf = np.float32(1.0 / lx), np.float32(1.0 / ly), np.float32(1.0 / lz)
     fullx, fully, fullz = nx == 1, ny == 1, nz == 1
-    rl2 = rl * rl
-    bx = np.empty(bcap)
-    by = np.empty(bcap)
-    bz = np.empty(bcap)
-    bs = np.empty(bcap, dtype=np.int64)
-    bkx = np.empty(bcap, dtype=np.int64)
-    bky = np.empty(bcap, dtype=np.int64)
-    bkz = np.empty(bcap, dtype=np.int64)
-    d2b = np.empty(bcap)
-    hl = np.empty(bcap, dtype=np.int64)
-    mq = np.empty(mcap, dtype=np.int64)
-    ml = np.empty(mcap, dtype=np.int64)
-    mc = np.empty(mcap, dtype=np.int64)
+    anyfull = fullx or fully or fullz
+    rl2f = np.float32(rl * rl)
+    half = np.float32(0.5)
+    big = np.int64(1) << 60
+    far = np.float32(1e18)
+    x0 = xs[0]
+    x1 = xs[1]
+    x2 = xs[2]
+    n0 = ns[0]
+    n1 = ns[1]
+    n2 = ns[2]
+    ncol = 1 if fullx else 3
+    # three columns (the 3 x 3 cells across y and z at one x), each in ascending ball index, in slots of ccap
+    kcap = 3 * ccap if check_k else 1
+    cqa = np.zeros(3 * ccap + 1, dtype=order.dtype)  # int32 unless N >= 2**31: as many lanes as the coordinates
+    lohi = np.empty(2, dtype=order.dtype)
+    hflag = np.zeros(64, dtype=np.bool_)
+    hflag64 = hflag.view(np.uint64)
+    cxa = np.empty(3 * ccap + 1, dtype=np.float32)
+    cya = np.empty(3 * ccap + 1, dtype=np.float32)
+    cza = np.empty(3 * ccap + 1, dtype=np.float32)
+    cka = np.zeros(3 * ccap + 1, dtype=np.int64)
+    ckx = np.empty(kcap + 1, dtype=np.int64)
+    cky = np.empty(kcap + 1, dtype=np.int64)
+    ckz = np.empty(kcap + 1, dtype=np.int64)
+    clen = np.zeros(3, dtype=np.int64)
+    creal = np.zeros(3, dtype=np.int64)
+    nwc = (ccap >> 6) + 2
+    lnk = np.zeros(3 * nwc, dtype=np.uint64)
+    hb = np.zeros(nwc, dtype=np.uint64)
+    sb = np.zeros(nwc, dtype=np.uint64)
+    eb = np.zeros(nwc, dtype=np.uint64)
+    rq3 = np.empty(3 * (ccap + 1), dtype=np.int64)
+    re3 = np.empty(3 * (ccap + 1), dtype=np.int64)
+    rc3 = np.empty(3 * (ccap + 1), dtype=np.int64)
+    fast = not (anyfull or check_k)
+    cline = np.full(3, -1, dtype=np.int64)
+    cj = np.zeros(3, dtype=np.int64)
+    want = np.zeros(3, dtype=np.int64)
+    slot = np.zeros(3, dtype=np.int64)
+    # a column being built, in gather order
+    gx = np.empty(ccap, dtype=np.float32)
+    gy = np.empty(ccap, dtype=np.float32)
+    gz = np.empty(ccap, dtype=np.float32)
+    gq = np.empty(ccap, dtype=np.int64)
+    gk = np.empty(ccap, dtype=np.int64)
+    gcap = ccap if check_k else 1
+    gkx = np.empty(gcap, dtype=np.int64)
+    gky = np.empty(gcap, dtype=np.int64)
+    gkz = np.empty(gcap, dtype=np.int64)
+    pst = np.empty(ccap + 1, dtype=np.int64)
+    pln = np.empty(ccap + 16, dtype=np.int64)
+    pq = np.empty(ccap + 16, dtype=np.int64)
+    poff = np.empty(ccap, dtype=np.int64)
+    gpid = np.empty(ccap, dtype=np.int64)
+    # one ball: its hits per column (ascending, with an end mark), its runs
+    hq = np.empty(3 * (ccap + 1), dtype=np.int64)
+    hk = np.empty(3 * (ccap + 1), dtype=np.int64)
+    mq = np.empty(3 * ccap, dtype=np.int64)
+    ml = np.empty(3 * ccap, dtype=np.int64)
+    mc = np.empty(3 * ccap, dtype=np.int64)
     pos = 0
     total = 0
     unplaced = 0
     flag = 0
     b0 = base[ch]
     cap = lim[ch] - b0
-    for c in range(chunks[ch], chunks[ch + 1]):
-        if cell_start[c + 1] == cell_start[c]:
+    for cell in range(chunks[ch] * nx, chunks[ch + 1] * nx):
+        # lines along x (a line is (iy, iz)); cells in memory with z fastest
+        line = cell // nx
+        ix = cell - line * nx
+        iy = line // nz
+        iz = line - iy * nz
+        c = (ix * ny + iy) * nz + iz
+        cs0 = np.int64(cell_start[c])
+        cs1 = np.int64(cell_start[c + 1])
+        if cs1 == cs0:
             continue
         if redo:
             todo_cell = False
-            for sp in range(cell_start[c], cell_start[c + 1]):
+            for sp in range(cs0, cs1):
                 if rpos[order[sp]] == -1:
                     todo_cell = True
             if not todo_cell:
                 continue
-        ix = c % nx
-        iy = (c // nx) % ny
-        iz = c // (nx * ny)
-        # gather the neighbourhood
-        m = 0
-        for dz in range(-1, 2):
-            if fullz and dz != 0:
-                continue
-            jzu = iz + dz
-            jz = jzu % nz
-            wz = (jzu - jz) // nz
-            for dy in range(-1, 2):
-                if fully and dy != 0:
-                    continue
-                jyu = iy + dy
-                jy = jyu % ny
-                wy = (jyu - jy) // ny
-                for dx in range(-1, 2):
-                    if fullx and dx != 0:
+        # 1. the columns at x - 1, x, x + 1 (unwrapped), reused from the previous cell of the line when there
+        for t in range(ncol):
+            want[t] = 0 if fullx else ix + t - 1
+        for t in range(ncol):
+            j = want[t]
+            sl = -1
+            for u in range(3):
+                if cline[u] == line and cj[u] == j:
+                    sl = u
+            if sl < 0:
+                for u in range(3):
+                    keep = False
+                    if cline[u] == line:
+                        for t2 in range(ncol):
+                            if cj[u] == want[t2]:
+                                keep = True
+                    if not keep and sl < 0:
+                        sl = u
+                # build column j of the line into slot sl: gather its cells shifted to the right image
+                jx = j
+                wx = 0
+                if jx < 0:
+                    jx += nx
+                    wx = -1
+                elif jx >= nx:
+                    jx -= nx
+                    wx = 1
+                m = 0
+                for dy in range(-1, 2):
+                    if fully and dy != 0:
                         continue
-                    jxu = ix + dx
-                    jx = jxu % nx
-                    wx = (jxu - jx) // nx
-                    cc = (jz * ny + jy) * nx + jx
-                    s0 = cell_start[cc]
-                    s1 = cell_start[cc + 1]
-                    if m + (s1 - s0) > bcap:
-                        flag = -3
+                    jy = iy + dy
+                    wy = 0
+                    if jy < 0:
+                        jy += ny
+                        wy = -1
+                    elif jy >= ny:
+                        jy -= ny
+                        wy = 1
+                    for seg in range(2):
+                        # the z neighbours as runs of cells without a wrap: [iz-1, iz+1], or split at the border
+                        if fullz:
+                            if seg == 1:
+                                break
+                            jz0, jz1, wz = 0, 0, 0
+                        elif iz == 0:
+                            jz0, jz1, wz = (nz - 1, nz - 1, -1) if seg == 0 else (0, 1, 0)
+                        elif iz == nz - 1:
+                            jz0, jz1, wz = (nz - 2, nz - 1, 0) if seg == 0 else (0, 0, 1)
+                        else:
+                            if seg == 1:
+                                break
+                            jz0, jz1, wz = iz - 1, iz + 1, 0
+                        cc = (jx * ny + jy) * nz
+                        s0 = np.int64(cell_start[cc + jz0])
+                        ln = np.int64(cell_start[cc + jz1 + 1]) - s0
+                        if m + ln > ccap:
+                            flag = -3
+                            break
+                        ox = np.float32(wx * lx)
+                        oy = np.float32(wy * ly)
+                        oz = np.float32(wz * lz)
+                        wl = np.int64(wx + (wy << 8) + (wz << 16))
+                        us0 = np.uint64(s0)
+                        um = np.uint64(m)
+                        for i in range(ln):
+                            js = us0 + np.uint64(i)
+                            o = um + np.uint64(i)
+                            gx[o] = x0[js] + ox
+                            gy[o] = x1[js] + oy
+                            gz[o] = x2[js] + oz
+                            gq[o] = order[js]
+                            gk[o] = wl - (np.int64(n0[js]) + (np.int64(n1[js]) << 8) + (np.int64(n2[js]) << 16))
+                        if check_k:
+                            for i in range(ln):
+                                js = us0 + np.uint64(i)
+                                o = um + np.uint64(i)
+                                gkx[o] = wx - np.int64(n0[js])
+                                gky[o] = wy - np.int64(n1[js])
+                                gkz[o] = wz - np.int64(n2[js])
+                        m += ln
+                    if flag != 0:
                         break
-                    sxo = wx * lx
-                    syo = wy * ly
-                    szo = wz * lz
-                    for s in range(s0, s1):
-                        bx[m] = np.float64(xs[s, 0]) + sxo
-                        by[m] = np.float64(xs[s, 1]) + syo
-                        bz[m] = np.float64(xs[s, 2]) + szo
-                        bs[m] = s
-                        bkx[m] = wx - ns[s, 0]
-                        bky[m] = wy - ns[s, 1]
-                        bkz[m] = wz - ns[s, 2]
-                        m += 1
+                if flag != 0:
+                    break
+                # ascending ball index: the balls come in pieces of consecutive indices (a cell's balls are
+                # ascending); a piece's place is the number of balls in pieces that start lower (branch-free,
+                # padded to whole vectors)
+                npc = 0
+                prev = np.int64(-2)
+                for h in range(m):
+                    q = gq[h]
+                    pst[npc] = h  # a new piece starts here, or scratch that the next new piece overwrites
+                    pq[npc] = q
+                    npc += 1 if q != prev + 1 else 0
+                    gpid[h] = npc - 1
+                    prev = q
+                pst[npc] = m
+                for i in range(npc):
+                    pln[i] = pst[i + 1] - pst[i]
+                if npc <= RANK_SORT_MAX:
+                    npad = (npc + 15) & ~15
+                    for i in range(npc, npad):
+                        pq[i] = big
+                        pln[i] = 0
+                    for i in range(npc):
+                        qi = pq[i]
+                        o = np.int64(0)
+                        for jj in range(npad):
+                            o += pln[jj] if pq[jj] < qi else 0
+                        poff[i] = o
+                else:  # many pieces (a dense column): sort them
+                    srt = np.argsort(pq[:npc])
+                    o = np.int64(0)
+                    for jj in range(npc):
+                        poff[srt[jj]] = o
+                        o += pln[srt[jj]]
+                so = 1 + sl * ccap
+                for h in range(m):
+                    i = gpid[h]
+                    d = so + poff[i] + h - pst[i]
+                    cqa[d] = gq[h]
+                    cxa[d] = gx[h]
+                    cya[d] = gy[h]
+                    cza[d] = gz[h]
+                    cka[d] = gk[h]
+                if check_k:
+                    for h in range(m):
+                        i = gpid[h]
+                        d = so + poff[i] + h - pst[i]
+                        ckx[d] = gkx[h]
+                        cky[d] = gky[h]
+                        ckz[d] = gkz[h]
+                mpad = min((m + 63) & ~63, ccap)
+                for d in range(so + m, so + mpad):
+                    cqa[d] = 0
+                    cxa[d] = far
+                    cya[d] = far
+                    cza[d] = far
+                    cka[d] = 0
+                clen[sl] = mpad
+                creal[sl] = m
+                if fast:
+                    # element d links to d - 1 when their indices are consecutive and their images equal
+                    lo_ = sl * nwc
+                    for k in range(mpad >> 6):
+                        ub = np.uint64(so + (k << 6))
+                        for i in range(64):
+                            jj = ub + np.uint64(i)
+                            hflag[i] = (cqa[jj] == cqa[jj - np.uint64(1)] + 1) & (cka[jj] == cka[jj - np.uint64(1)])
+                        wd = np.uint64(0)
+                        for w in range(8):
+                            wd |= (((hflag64[w] * np.uint64(0x0102040810204080)) >> np.uint64(56))
+                                   << np.uint64(8 * w))
+                        lnk[lo_ + k] = wd
+                    lnk[lo_] &= ~np.uint64(1)  # the first ball has no predecessor
+                cline[sl] = line
+                cj[sl] = j
+            slot[t] = sl
         if flag != 0:
             break
-        for sp in range(cell_start[c], cell_start[c + 1]):
-            p = order[sp]
+        # 2. every ball of the cell: per column, the hits (a bit mask per 64 balls) in ascending index; the
+        # columns' hits merged in one pass that turns them into runs: a run breaks where the image changes,
+        # the gap exceeds RUN_GAP or holds the related balls, or it would exceed MAX_RUN
+        for sp in range(cs0, cs1):
+            p = np.int64(order[sp])
             if redo and rpos[p] != -1:
                 continue  # spill pass: written in the first pass
-            pxw, pyw, pzw = np.float64(xs[sp, 0]), np.float64(xs[sp, 1]), np.float64(xs[sp, 2])
-            npx, npy, npz = ns[sp, 0], ns[sp, 1], ns[sp, 2]
+            pxf = x0[sp]
+            pyf = x1[sp]
+            pzf = x2[sp]
+            npx = np.int64(n0[sp])
+            npy = np.int64(n1[sp])
+            npz = np.int64(n2[sp])
+            kp = (npx + KBIAS) + ((npy + KBIAS) << 8) + ((npz + KBIAS) << 16)
             f = fiber_id[p]
             ex_lo = max(offsets[f], p - related_path)
             ex_hi = min(offsets[f + 1] - 1, p + related_path)
-            # distances (no branches), then the hits
-            for i in range(m):
-                ddx = pxw - bx[i]
-                ddy = pyw - by[i]
-                ddz = pzw - bz[i]
-                if fullx:
-                    ddx -= lx * math.floor(ddx * ilx + 0.5)
-                if fully:
-                    ddy -= ly * math.floor(ddy * ily + 0.5)
-                if fullz:
-                    ddz -= lz * math.floor(ddz * ilz + 0.5)
-                d2b[i] = ddx * ddx + ddy * ddy + ddz * ddz
-            nh = 0
-            for i in range(m):
-                hl[nh] = i
-                nh += 1 if d2b[i] < rl2 else 0
-            nm = 0
-            for h in range(nh):
-                i = hl[h]
-                q = np.int64(order[bs[i]])
-                if q >= ex_lo and q <= ex_hi:
+            lohi[0] = ex_lo
+            lohi[1] = ex_hi
+            elo = lohi[0]
+            ehi = lohi[1]
+            if fast:
+                # per column: the hits as a bit mask per 64 balls; a run of the column starts at a hit whose
+                # predecessor is not a hit it links to, and ends likewise (bit operations, no branch per hit)
+                ntot = 0
+                longrun = False
+                for t in range(3):
+                    ro = t * (ccap + 1)
+                    nrt = 0
+                    if t < ncol:
+                        sl = slot[t]
+                        so = 1 + sl * ccap
+                        lc = clen[sl]
+                        nblk = (lc + 63) >> 6
+                        for k in range(nblk):
+                            ub = np.uint64(so + (k << 6))
+                            for i in range(64):
+                                j = ub + np.uint64(i)
+                                ddx = pxf - cxa[j]
+                                ddy = pyf - cya[j]
+                                ddz = pzf - cza[j]
+                                q = cqa[j]
+                                hflag[i] = (ddx * ddx + ddy * ddy + ddz * ddz < rl2f) & ((q < elo) | (q > ehi))
+                            mask = np.uint64(0)
+                            for w in range(8):
+                                mask |= (((hflag64[w] * np.uint64(0x0102040810204080)) >> np.uint64(56))
+                                         << np.uint64(8 * w))
+                            hb[k] = mask
+                        carry = np.uint64(0)
+                        lo_ = sl * nwc
+                        for k in range(nblk):
+                            hh = hb[k]
+                            lw = lnk[lo_ + k]
+                            hn = hb[k + 1] if k + 1 < nblk else np.uint64(0)
+                            ln_ = lnk[lo_ + k + 1] if k + 1 < nblk else np.uint64(0)
+                            sb[k] = hh & ~(lw & ((hh << np.uint64(1)) | carry))
+                            eb[k] = hh & ~(((lw >> np.uint64(1)) | (ln_ << np.uint64(63)))
+                                           & ((hh >> np.uint64(1)) | (hn << np.uint64(63))))
+                            carry = hh >> np.uint64(63)
+                        if nblk > 0:
+                            ks = 0
+                            ke = 0
+                            ms = sb[0]
+                            me = eb[0]
+                            while True:
+                                while ms == 0 and ks + 1 < nblk:
+                                    ks += 1
+                                    ms = sb[ks]
+                                if ms == 0:
+                                    break
+                                spos = so + (ks << 6) + trailing_zeros(ms)
+                                ms &= ms - np.uint64(1)
+                                while me == 0:
+                                    ke += 1
+                                    me = eb[ke]
+                                epos = so + (ke << 6) + trailing_zeros(me)
+                                me &= me - np.uint64(1)
+                                rq3[ro + nrt] = cqa[spos]
+                                re3[ro + nrt] = cqa[epos] + 1
+                                rc3[ro + nrt] = cka[spos]
+                                longrun |= epos - spos >= MAX_RUN
+                                nrt += 1
+                    rq3[ro + nrt] = big
+                    ntot += nrt
+                # merge the columns' runs (disjoint) by first ball, joining neighbours (same image, a gap of at
+                # most RUN_GAP holding no related ball, at most MAX_RUN)
+                ia = 0
+                ib = ccap + 1
+                ic = 2 * (ccap + 1)
+                nr = 0
+                if not longrun:  # branch-free
+                    cs = np.int64(0)
+                    pe = np.int64(-(1 << 40))
+                    pc = np.int64(-(1 << 40))
+                    for _ in range(ntot):
+                        qa = rq3[ia]
+                        qb = rq3[ib]
+                        qc = rq3[ic]
+                        ab = qa < qb
+                        sc = qc < (qa if ab else qb)
+                        ix_ = ic if sc else (ia if ab else ib)
+                        ic += 1 if sc else 0
+                        ia += 1 if (ab and not sc) else 0
+                        ib += 1 if (not ab and not sc) else 0
+                        q0 = rq3[ix_]
+                        q1 = re3[ix_]
+                        cc = rc3[ix_]
+                        join = ((cc == pc) & (q0 - pe <= RUN_GAP) & (q1 - cs <= MAX_RUN)
+                                & ~((q0 > pe) & (pe <= ex_hi) & (q0 - 1 >= ex_lo)))
+                        mq[nr] = q0  # a new run starts here, or scratch that the next new run overwrites
+                        mc[nr] = cc
+                        nr += 0 if join else 1
+                        cs = cs if join else q0
+                        ml[nr - 1] = q1
+                        pe = q1
+                        pc = cc
+                    ntot = 0
+                for _ in range(ntot):
+                    qa = rq3[ia]
+                    qb = rq3[ib]
+                    qc = rq3[ic]
+                    if qa < qb and qa < qc:
+                        q0, q1, cc = qa, re3[ia], rc3[ia]
+                        ia += 1
+                    elif qb < qc:
+                        q0, q1, cc = qb, re3[ib], rc3[ib]
+                        ib += 1
+                    else:
+                        q0, q1, cc = qc, re3[ic], rc3[ic]
+                        ic += 1
+                    if nr > 0:
+                        pe = ml[nr - 1]
+                        if (cc == mc[nr - 1] and q0 - pe <= RUN_GAP and q1 - mq[nr - 1] <= MAX_RUN
+                                and not (q0 > pe and pe <= ex_hi and q0 - 1 >= ex_lo)):
+                            ml[nr - 1] = q1
+                            continue
+                    while q1 - q0 > MAX_RUN:
+                        mq[nr] = q0
+                        ml[nr] = q0 + MAX_RUN
+                        mc[nr] = cc
+                        nr += 1
+                        q0 += MAX_RUN
+                    mq[nr] = q0
+                    ml[nr] = q1
+                    mc[nr] = cc
+                    nr += 1
+                total += nr
+                if pos + nr > cap:
+                    rpos[p] = -1  # does not fit: the spill pass writes it
+                    rcnt[p] = nr
+                    unplaced += nr
                     continue
-                kx = bkx[i] + npx
-                ky = bky[i] + npy
-                kz = bkz[i] + npz
-                if fullx:
-                    kx += int(math.floor((pxw - bx[i]) * ilx + 0.5))
-                if fully:
-                    ky += int(math.floor((pyw - by[i]) * ily + 0.5))
-                if fullz:
-                    kz += int(math.floor((pzw - bz[i]) * ilz + 0.5))
-                if abs(kx) >= KBIAS or abs(ky) >= KBIAS or abs(kz) >= KBIAS:
-                    flag = -1
-                    continue
-                code = (kx + KBIAS) | ((ky + KBIAS) << 8) | ((kz + KBIAS) << 16)
-                if nm > 0 and q == mq[nm - 1] + ml[nm - 1] and code == mc[nm - 1] and ml[nm - 1] < MAX_RUN:
-                    ml[nm - 1] += 1
-                else:
-                    if nm == mcap:
-                        flag = -2
-                        break
-                    mq[nm] = q
-                    ml[nm] = 1
-                    mc[nm] = code
-                    nm += 1
-            # sort the pieces by first ball (they are disjoint)
-            for i in range(1, nm):
-                vq, vl, vc = mq[i], ml[i], mc[i]
-                j = i - 1
-                while j >= 0 and mq[j] > vq:
-                    mq[j + 1] = mq[j]
-                    ml[j + 1] = ml[j]
-                    mc[j + 1] = mc[j]
-                    j -= 1
-                mq[j + 1] = vq
-                ml[j + 1] = vl
-                mc[j + 1] = vc
-            # merge neighbours (same image, small gap holding no related ball), in place
+                rpos[p] = b0 + pos
+                rcnt[p] = nr
+                for j in range(nr):
+                    run_q[b0 + pos + j] = mq[j]
+                    run_m[b0 + pos + j] = (ml[j] - mq[j]) | ((mc[j] + kp) << 8)
+                pos += nr
+                continue
+            nhit = 0
+            for t in range(3):
+                ho = t * (ccap + 1)
+                nh = 0
+                if t < ncol:
+                    so = 1 + slot[t] * ccap
+                    lc = clen[slot[t]]
+                    for bb in range(0, lc, 64):
+                        ln = min(64, lc - bb)
+                        ub = np.uint64(so + bb)
+                        mask = np.uint64(0)
+                        if anyfull:
+                            for i in range(ln):
+                                j = ub + np.uint64(i)
+                                ddx = pxf - cxa[j]
+                                ddy = pyf - cya[j]
+                                ddz = pzf - cza[j]
+                                if fullx:
+                                    ddx -= lxf * np.float32(math.floor(ddx * ilxf + half))
+                                if fully:
+                                    ddy -= lyf * np.float32(math.floor(ddy * ilyf + half))
+                                if fullz:
+                                    ddz -= lzf * np.float32(math.floor(ddz * ilzf + half))
+                                q = cqa[j]
+                                mask |= np.uint64((ddx * ddx + ddy * ddy + ddz * ddz < rl2f)
+                                                  & ((q < ex_lo) | (q > ex_hi))) << np.uint64(i)
+                            nreal = creal[slot[t]] - bb
+                            if nreal < 64:
+                                mask &= (np.uint64(1) << np.uint64(max(nreal, 0))) - np.uint64(1)
+                        else:
+                            for i in range(ln):
+                                j = ub + np.uint64(i)
+                                ddx = pxf - cxa[j]
+                                ddy = pyf - cya[j]
+                                ddz = pzf - cza[j]
+                                q = cqa[j]
+                                mask |= np.uint64((ddx * ddx + ddy * ddy + ddz * ddz < rl2f)
+                                                  & ((q < ex_lo) | (q > ex_hi))) << np.uint64(i)
+                        while mask != 0:
+                            i = so + bb + trailing_zeros(mask)
+                            mask &= mask - np.uint64(1)
+                            code = cka[i]
+                            if anyfull:
+                                tx = np.int64(math.floor((pxf - cxa[i]) * ilxf + half)) if fullx else 0
+                                ty = np.int64(math.floor((pyf - cya[i]) * ilyf + half)) if fully else 0
+                                tz = np.int64(math.floor((pzf - cza[i]) * ilzf + half)) if fullz else 0
+                                code += tx + (ty << 8) + (tz << 16)
+                                if check_k:
+                                    if (abs(ckx[i] + tx + npx) >= KBIAS or abs(cky[i] + ty + npy) >= KBIAS
+                                            or abs(ckz[i] + tz + npz) >= KBIAS):
+                                        flag = -1
+                            elif check_k:
+                                if (abs(ckx[i] + npx) >= KBIAS or abs(cky[i] + npy) >= KBIAS
+                                        or abs(ckz[i] + npz) >= KBIAS):
+                                    flag = -1
+                            hq[ho + nh] = cqa[i]
+                            hk[ho + nh] = code
+                            nh += 1
+                hq[ho + nh] = big
+                nhit += nh
+            # merge the three ascending lists (indices are distinct), making the runs
+            ia = 0
+            ib = ccap + 1
+            ic = 2 * (ccap + 1)
             nr = 0
-            i = 0
-            while i < nm:
-                cq, cl, cc_ = mq[i], ml[i], mc[i]
-                i += 1
-                while i < nm:
-                    gap_lo = cq + cl
-                    gap_hi = mq[i] - 1
-                    if (mc[i] != cc_ or gap_hi - gap_lo + 1 > RUN_GAP or mq[i] + ml[i] - cq > MAX_RUN
-                            or (gap_hi >= gap_lo and gap_lo <= ex_hi and gap_hi >= ex_lo)):
-                        break
-                    cl = mq[i] + ml[i] - cq
-                    i += 1
-                mq[nr] = cq
-                ml[nr] = cl
-                mc[nr] = cc_
-                nr += 1
+            prevq = np.int64(-(1 << 40))
+            prevc = np.int64(-(1 << 40))
+            cs = np.int64(0)
+            for _ in range(nhit):
+                qa = hq[ia]
+                qb = hq[ib]
+                qc = hq[ic]
+                ab = qa < qb
+                qab = qa if ab else qb
+                kab = hk[ia] if ab else hk[ib]
+                sc = qc < qab
+                q = qc if sc else qab
+                cc = hk[ic] if sc else kab
+                ic += 1 if sc else 0
+                ia += 1 if (ab and not sc) else 0
+                ib += 1 if (not ab and not sc) else 0
+                brk = ((cc != prevc) | (q - prevq - 1 > RUN_GAP) | ((prevq < ex_lo) & (q > ex_hi))
+                       | (q - cs >= MAX_RUN))
+                mq[nr] = q  # a new run starts here, or scratch that the next new run overwrites
+                mc[nr] = cc
+                nr += 1 if brk else 0
+                cs = q if brk else cs
+                ml[nr - 1] = q + 1  # end of the current run
+                prevq = q
+                prevc = cc
             total += nr
             if pos + nr > cap:
                 rpos[p] = -1  # does not fit: the spill pass writes it
@@ -522,7 +937,7 @@ def _list_chunk(ch, chunks, box, dims, cell_start, order, xs, ns, offsets, fiber
             rcnt[p] = nr
             for j in range(nr):
                 run_q[b0 + pos + j] = mq[j]
-                run_m[b0 + pos + j] = ml[j] | (mc[j] << 8)
+                run_m[b0 + pos + j] = (ml[j] - mq[j]) | ((mc[j] + kp) << 8)
             pos += nr
     if flag != 0:
         need[ch] = flag
@@ -535,25 +950,25 @@ def _list_chunk(ch, chunks, box, dims, cell_start, order, xs, ns, offsets, fiber
 
 @njit(nogil=True, cache=True, parallel=True)
 def _list_pass_par(todo, chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, related_path, rl,
-                   mcap, bcap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill):
+                   check_k, ccap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill):
     for t in prange(todo.shape[0]):
         _list_chunk(todo[t], chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, related_path, rl,
-                    mcap, bcap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill)
+                    check_k, ccap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill)
 
 
 @njit(nogil=True, cache=True)
 def _list_pass_ser(todo, chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, related_path, rl,
-                   mcap, bcap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill):
+                   check_k, ccap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill):
     for t in range(todo.shape[0]):
         _list_chunk(todo[t], chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, related_path, rl,
-                    mcap, bcap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill)
+                    check_k, ccap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill)
 
 
 class VerletList:
     """Run-length Verlet list of non-related pairs closer than ``rl`` (see the notes above).
 
-    The runs are stored chunk by chunk as the build made them (chunks of cells, with a little room left at
-    the end of each chunk), so there is no second copy: ball p's runs are
+    The runs are stored chunk by chunk as the build made them (chunks of lines of cells, with a little room
+    left at the end of each chunk), so there is no second copy: ball p's runs are
     ``run_q[rpos[p] : rpos[p] + rcnt[p]]`` (and ``run_m`` alike).
 
     Attributes
@@ -574,7 +989,8 @@ class VerletList:
         self.run_q = np.zeros(0, dtype=np.int32)
         self.run_m = np.zeros(0, dtype=np.uint32)
         self.runs_per_ball = 3.5  # first guess of the room per chunk; then taken from the last build
-        self.piece_cap = 64
+        self.line_rpb = np.zeros(0, dtype=np.float32)  # runs per ball of each line of cells in the last build
+        self.spilled = 0
         self.n_runs = 0
         self.rl = 0.0
         self.builds = 0
@@ -596,35 +1012,51 @@ class VerletList:
         self.clear()  # drop the old runs first (peak memory)
         dims = list_grid(box, rl, n)
         ncell = int(np.prod(dims))
-        cell_start = np.empty(ncell + 1, dtype=np.int64)
+        cell_start = np.empty(ncell + 1, dtype=np.int32 if n < 2**31 else np.int64)
         order = np.empty(n, dtype=np.int32 if n < 2**31 else np.int64)
-        xs = np.empty((n, 3), dtype=np.float32)
+        xs = np.empty((3, n), dtype=np.float32)
         periods = (max(float(x.max()), -float(x.min())) / float(box.min()) + 2.0) if n else 0.0
-        ns = np.empty((n, 3), dtype=np.int8 if periods < 120 else (np.int16 if periods < 32000 else np.int32))
+        ns = np.empty((3, n), dtype=np.int8 if periods < 120 else (np.int16 if periods < 32000 else np.int32))
         cell_of = np.empty(n, dtype=np.int32)
-        cursor = np.empty(ncell, dtype=np.int64)
-        xmax = float(_list_sort(x, box, dims, cell_start, order, xs, ns, cell_of, cursor))
-        del cell_of, cursor
-        rl_scan = float(rl) + 1e-6 * float(box.max())  # float32 wrapped centres are off by <= 6e-8 box
-        # chunks of consecutive cells with about LIST_BLOCK balls each
-        marks = np.arange(LIST_BLOCK, n, LIST_BLOCK)
-        chunks = np.unique(np.concatenate([[0], np.searchsorted(cell_start[1:], marks, side="left") + 1, [ncell]]))
-        chunks = chunks.astype(np.int64)
-        nch = chunks.shape[0] - 1
+        nblk = min(numba.get_num_threads(), 8) if parallel and n >= 4 * LIST_BLOCK else 1
+        if nblk > 1:
+            hist = np.empty((nblk, ncell + 1), dtype=cell_start.dtype)
+            xmax = float(_list_sort_par(x, box, dims, cell_start, order, xs, ns, cell_of, hist))
+            del hist
+        else:
+            xmax = float(_list_sort(x, box, dims, cell_start, order, xs, ns, cell_of))
+        del cell_of
+        # the scan runs in float32 (wrapped centres off by <= 6e-8 box, differences of shifted copies by a few
+        # 1e-7 box): a margin far above that
+        rl_scan = float(rl) + 2e-6 * float(box.max())
+        # chunks of whole lines of cells along x (line = iy * nz + iz) with about LIST_BLOCK balls each
         counts = np.diff(cell_start)
-        reach_cells = int(np.prod(np.where(dims > 1, 3, 1)))
-        bcap = max(1, int(counts.max()) * reach_cells if n else 1)
+        per_line = counts.reshape(int(dims[0]), int(dims[1] * dims[2])).sum(axis=0)
+        line_end = np.cumsum(per_line)
+        nline = per_line.shape[0]
+        marks = np.arange(LIST_BLOCK, n, LIST_BLOCK)
+        chunks = np.concatenate([[0], np.searchsorted(line_end, marks, side="left") + 1, [nline]])
+        chunks = np.unique(np.minimum(chunks, nline)).astype(np.int64)
+        nch = chunks.shape[0] - 1
+        column_cells = int(np.prod(np.where(dims[1:] > 1, 3, 1)))
+        bcap = (max(1, int(counts.max()) * column_cells if n else 1) + 63) // 64 * 64  # balls of a column, at most
         need = np.zeros(nch, dtype=np.int64)
         spill = np.zeros(nch, dtype=np.int64)
-        balls_per_chunk = np.diff(cell_start[chunks])
-        # room per chunk: the mean runs per ball of the last build plus 3 %; balls that do not fit go to a
-        # spill area at the end (about 5 %), written by a second, small pass
-        caps = (self.runs_per_ball * 1.03 * balls_per_chunk).astype(np.int64) + 8
+        balls_per_chunk = np.diff(np.concatenate([[0], line_end])[chunks]) if nch else np.zeros(0, np.int64)
+        # room per chunk: the runs per ball of the last build (per line of cells, the same grid; else the mean)
+        # plus 5 %; balls that do not fit go to a spill area at the end (about 3 %), written by a second, small
+        # pass
+        if self.line_rpb.shape[0] == nline:
+            line_room = np.concatenate([[0.0], np.cumsum(per_line * self.line_rpb)])
+            caps = ((line_room[chunks[1:]] - line_room[chunks[:-1]]) * 1.05).astype(np.int64) + 8
+        else:
+            caps = (self.runs_per_ball * 1.05 * balls_per_chunk).astype(np.int64) + 8
         self.rcnt = np.zeros(n, dtype=np.uint16)
         self.rpos = np.zeros(0, dtype=np.int32)
         run = _list_pass_par if parallel else _list_pass_ser
-        args = (chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, int(related_path), rl_scan)
-        spill_room = int(0.05 * float(caps.sum())) + 64
+        check_k = periods >= 60  # image shifts may not fit 8 bits: check them hit by hit
+        args = (chunks, box, dims, cell_start, order, xs, ns, offsets, fiber_id, int(related_path), rl_scan, check_k)
+        spill_room = int(0.03 * float(caps.sum())) + 64
         while True:
             base = np.zeros(nch + 1, dtype=np.int64)
             np.cumsum(caps, out=base[1:])
@@ -636,12 +1068,9 @@ class VerletList:
             run_q = np.empty(max(total, 1), dtype=np.int32)
             run_m = np.empty(max(total, 1), dtype=np.uint32)
             todo = np.arange(nch, dtype=np.int64)
-            run(todo, *args, self.piece_cap, bcap, base, lim, False, run_q, run_m, self.rpos, self.rcnt, need, spill)
+            run(todo, *args, bcap, base, lim, False, run_q, run_m, self.rpos, self.rcnt, need, spill)
             if nch and (need == -1).any():
                 raise ValueError("ball centres lie 128 or more periods apart; cannot build the neighbour list")
-            if nch and (need == -2).any():
-                self.piece_cap *= 4
-                continue
             if nch and (need == -3).any():  # cannot happen: bcap is an upper bound
                 bcap *= 2
                 continue
@@ -657,7 +1086,7 @@ class VerletList:
             base[over] = starts
             lim[over] = starts + spill[over]
             done = np.zeros(nch, dtype=np.int64)
-            _list_pass_ser(over.astype(np.int64), *args, self.piece_cap, bcap, base, lim, True, run_q, run_m,
+            _list_pass_ser(over.astype(np.int64), *args, bcap, base, lim, True, run_q, run_m,
                            self.rpos, self.rcnt, done, spill)
         self.run_q = run_q
         self.run_m = run_m
@@ -665,6 +1094,8 @@ class VerletList:
         self.spilled = int(spill.sum())
         if n:
             self.runs_per_ball = self.n_runs / n
+            lines = np.diff(chunks)
+            self.line_rpb = np.repeat(need / np.maximum(balls_per_chunk, 1), lines).astype(np.float32)
         self.rl = float(rl)
         self.builds += 1
         return xmax

@@ -9,7 +9,7 @@ import numba
 import numpy as np
 import pytest
 
-from engine.cellgrid import CellGrid, brute_force_pairs, grid_dims, periodic_distance
+from engine.cellgrid import RUN_GAP, CellGrid, VerletList, brute_force_pairs, grid_dims, periodic_distance
 from engine.config import Config
 from engine.errors import ConfigError
 from engine.packer import Packer
@@ -250,3 +250,187 @@ def test_repulsion_random_systems_vs_brute_force():
         pk = packer_for(s, 3)
         pk.step(1)
         np.testing.assert_allclose(pk.system.x - x_before, f_ref, atol=1e-11)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the run-length Verlet list of the packer (VerletList) against brute force
+
+
+def random_chains(rng, box, n_fibers, k, step=0.5, spread=20.0):
+    """Random-walk chains of ``k`` balls ``step`` apart, started anywhere in [-spread, spread)^3 (unwrapped)."""
+    xs = []
+    for _ in range(n_fibers):
+        st = rng.standard_normal((k - 1, 3))
+        st = step * st / np.linalg.norm(st, axis=1, keepdims=True)
+        x0 = rng.uniform(-spread, spread, size=3)
+        xs.append(np.vstack([x0, x0 + np.cumsum(st, axis=0)]))
+    offsets = np.arange(n_fibers + 1, dtype=np.int64) * k
+    fiber_id = np.repeat(np.arange(n_fibers, dtype=np.int64), k)
+    return np.vstack(xs), np.asarray(box, dtype=np.float64), offsets, fiber_id
+
+
+def covered(vl, n):
+    """Per ball: the covered partners in list order and their image shifts (as the force kernel decodes them)."""
+    out = []
+    for p in range(n):
+        a = int(vl.rpos[p])
+        qs, ks = [], []
+        for r in range(a, a + int(vl.rcnt[p])):
+            m = int(vl.run_m[r])
+            k = [((m >> s) & 0xFF) - 128 for s in (8, 16, 24)]
+            for q in range(int(vl.run_q[r]), int(vl.run_q[r]) + (m & 0xFF)):
+                qs.append(q)
+                ks.append(k)
+        out.append((np.array(qs, dtype=np.int64), np.array(ks, dtype=np.int64).reshape(-1, 3)))
+    return out
+
+
+def brute_partners(x, box, offsets, fiber_id, related_path, rl):
+    """Per ball: the non-related partners closer than ``rl`` (minimum image), ascending, with their image shift
+    ``k`` (``(x_p - x_q) - k box`` is the minimum-image difference)."""
+    n = len(x)
+    idx = np.arange(n)
+    out = []
+    for p in range(n):
+        d = x[p] - x
+        k = np.round(d / box)
+        e = d - k * box
+        near = (e * e).sum(axis=1) < rl * rl
+        related = (fiber_id == fiber_id[p]) & (np.abs(idx - p) <= related_path)
+        q = np.nonzero(near & ~related)[0]
+        out.append((q, k[q].astype(np.int64)))
+    return out
+
+
+def check_list(x, box, offsets, fiber_id, related_path, rl, parallel, max_extra=0.1):
+    """Build a list and assert the invariants against brute force; returns the list and the covered (p, q)
+    pairs and image shifts k."""
+    vl = VerletList()
+    vl.build(x, box, offsets, fiber_id, related_path, rl, parallel)
+    n = len(x)
+    got = covered(vl, n)
+    want = brute_partners(x, box, offsets, fiber_id, related_path, rl)
+    extra = total = 0
+    for p in range(n):
+        q, k = got[p]
+        wq, wk = want[p]
+        total += len(q)
+        # runs sorted and disjoint: the partners strictly ascending, never p itself or a related ball
+        assert np.all(np.diff(q) > 0)
+        assert not np.any((fiber_id[q] == fiber_id[p]) & (np.abs(q - p) <= related_path))
+        # every partner closer than rl is covered, with its minimum image
+        pos = np.searchsorted(q, wq)
+        assert np.all(pos < len(q)) and np.array_equal(q[np.minimum(pos, len(q) - 1)], wq)
+        assert np.array_equal(k[pos], wk)
+        # the others are only slightly farther than rl (the scan's rounding margin), or run padding: gaps of at
+        # most RUN_GAP balls inside a run
+        e = (x[p] - x[q]) - k * box
+        dist = np.sqrt((e * e).sum(axis=1))
+        real = dist < rl + 1e-5 * box.max()
+        real[pos] = True
+        i = 0
+        while i < len(q):
+            if real[i]:
+                i += 1
+                continue
+            j = i
+            while j + 1 < len(q) and not real[j + 1] and q[j + 1] == q[j] + 1:
+                j += 1
+            assert 0 < i and j + 1 < len(q) and real[i - 1] and real[j + 1]
+            assert q[i] == q[i - 1] + 1 and q[j + 1] == q[j] + 1 and j - i + 1 <= RUN_GAP
+            assert np.array_equal(k[i - 1], k[j + 1])
+            i = j + 1
+        assert np.all(dist < rl + 2.0)
+        extra += len(q) - len(wq)
+    if max_extra is not None:
+        assert extra <= max_extra * max(total, 1)
+    return vl, np.concatenate([np.stack([np.full(len(g[0]), p), g[0]], axis=1) for p, g in enumerate(got)]
+                              + [np.zeros((0, 2), np.int64)]), np.concatenate([g[1] for g in got] + [np.zeros((0, 3),
+                                                                                                           np.int64)])
+
+
+LIST_CASES = [
+    # (box, fibers, balls per fiber, related_path, rl): cells per axis = floor(box / rl)
+    ((26.0, 26.0, 26.0), 60, 25, 5, 2.6),  # 10 cells
+    ((9.0, 40.0, 30.0), 80, 20, 5, 2.6),  # 3, 15, 11 cells: non-cubic
+    ((12.0, 12.0, 60.0), 50, 30, 3, 2.6),  # 4, 4, 23
+    ((6.0, 6.0, 6.0), 10, 20, 5, 2.6),  # below 3 cells on every axis: one cell, nearest image per pair
+    ((5.5, 30.0, 12.0), 40, 25, 12, 2.6),  # one cell on x only
+    ((13.0, 5.3, 7.9), 30, 20, 0, 2.6),  # one cell on y, 3 on z; related_path 0
+    ((20.0, 17.0, 23.0), 40, 40, 5, 3.1),
+]
+
+
+@pytest.mark.parametrize("box, nf, k, rp, rl", LIST_CASES)
+def test_verlet_list_against_brute_force(box, nf, k, rp, rl):
+    rng = np.random.default_rng(nf * k + rp)
+    x, box, offsets, fiber_id = random_chains(rng, box, nf, k)
+    _, pairs_ser, k_ser = check_list(x, box, offsets, fiber_id, rp, rl, False)
+    _, pairs_par, k_par = check_list(x, box, offsets, fiber_id, rp, rl, True)
+    assert np.array_equal(pairs_ser, pairs_par) and np.array_equal(k_ser, k_par)
+    assert len(pairs_ser) > 0
+
+
+def test_verlet_list_unwrapped_coordinates_far_outside():
+    rng = np.random.default_rng(5)
+    for box in ((20.0, 17.0, 23.0), (5.5, 30.0, 12.0)):
+        x, box, offsets, fiber_id = random_chains(rng, box, 40, 25)
+        check_list(x, box, offsets, fiber_id, 5, 2.6, False)
+        # whole fibers moved by whole periods, and single balls by whole periods (then runs break at them); the
+        # partners stay, with other image shifts (check_list compares with brute force on the moved centres)
+        xf = x + np.repeat(rng.integers(-30, 30, size=(40, 3)), 25, axis=0) * box
+        xb = x + rng.integers(-50, 50, size=x.shape) * box  # 50 periods: image shifts checked hit by hit
+        for y in (xf, xb):
+            for par in (False, True):
+                check_list(y, box, offsets, fiber_id, 5, 2.6, par)
+        # centres 128 or more periods apart cannot be encoded
+        far = x.copy()
+        far[0] += 200 * box  # ball 0 has partners on its own chain
+        with pytest.raises(ValueError):
+            VerletList().build(far, box, offsets, fiber_id, 0, 2.6, False)
+
+
+def test_verlet_list_same_with_one_and_two_threads():
+    rng = np.random.default_rng(9)
+    x, box, offsets, fiber_id = random_chains(rng, (30.0, 26.0, 34.0), 400, 25, spread=40.0)  # 10000 balls
+    outs = []
+    for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+        numba.set_num_threads(threads)
+        for par in (False, True):
+            vl = VerletList()
+            vl.build(x, box, offsets, fiber_id, 5, 2.6, par)
+            outs.append(covered(vl, len(x)))
+    for o in outs[1:]:
+        for a, b in zip(outs[0], o):
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    # and against brute force (the large system with spill, two passes)
+    want = brute_partners(x, box, offsets, fiber_id, 5, 2.6)
+    for (q, k), (wq, wk) in zip(outs[-1], want):
+        pos = np.searchsorted(q, wq)
+        assert np.array_equal(q[pos], wq) and np.array_equal(k[pos], wk)
+
+
+def test_verlet_list_points_on_cell_and_window_faces():
+    # binary fractions: exact distances; a lattice of chains on cell faces and window faces (cells of 2.6 in 10.4)
+    box = np.array([10.4, 10.4, 7.8])
+    g = np.array([0.0, 2.6, 5.2, 7.8, 10.4, -2.6, 1.3, 3.9])
+    pts = np.array(list(itertools.product(g, g, g[:5])), dtype=np.float64)
+    n = len(pts)
+    offsets = np.arange(0, n + 1, 8, dtype=np.int64)
+    fiber_id = np.repeat(np.arange(len(offsets) - 1), 8)
+    for rl in (2.6, 2.7, 3.9):
+        for par in (False, True):
+            check_list(pts, box, offsets, fiber_id, 2, rl, par, max_extra=None)  # many pairs at exactly rl
+
+
+def test_verlet_list_empty_and_single():
+    box = np.array([10.0, 10.0, 10.0])
+    vl = VerletList()
+    vl.build(np.zeros((0, 3)), box, np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), 5, 2.6, True)
+    assert vl.rcnt.shape == (0,) and vl.n_runs == 0
+    vl.build(np.ones((1, 3)), box, np.array([0, 1]), np.zeros(1, dtype=np.int64), 5, 2.6, False)
+    assert vl.rcnt.tolist() == [0]
+    # two fibers of one ball, 1 apart, and a third far away
+    x = np.array([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0], [6.0, 6.0, 6.0]])
+    vl.build(x, box, np.array([0, 1, 2, 3]), np.arange(3), 5, 2.6, True)
+    assert [g[0].tolist() for g in covered(vl, 3)] == [[1], [0], []]

@@ -156,19 +156,8 @@ def _bin_planes(cz, r, hz, nz, lz):
 
 
 @njit(nogil=True, cache=True)
-def _x_span(cx, dyz2, r2, hx, half_x):
-    """Covered unwrapped x-range ``[a, b]`` of one row, and whether the row must be tested voxel by voxel.
-
-    When the half chord is at least half the window the range is clamped to ``half_x`` (plus slack) and the
-    caller has to test every voxel (``exact`` False). Otherwise both end points satisfy the exact predicate.
-    """
-    w = math.sqrt(r2 - dyz2)
-    if w >= half_x:
-        a, b = _axis_range(cx, half_x, hx)
-        return a, b, False
-    a = math.ceil((cx - w) / hx - 0.5)
-    b = math.floor((cx + w) / hx - 0.5)
-    # make both ends agree with the exact predicate dx^2 + dyz2 <= r2 (the sqrt estimate may be off by an ulp)
+def _snap_ends(a, b, cx, dyz2, r2, hx):
+    """Move a guessed voxel span ``[a, b]`` of a row onto the exact ends of ``dx^2 + dyz2 <= r2``."""
     while a <= b:
         dx = (a + 0.5) * hx - cx
         if dx * dx + dyz2 <= r2:
@@ -189,6 +178,24 @@ def _x_span(cx, dyz2, r2, hx, half_x):
         if dx * dx + dyz2 > r2:
             break
         b += 1
+    return a, b
+
+
+@njit(nogil=True, cache=True)
+def _x_span(cx, dyz2, r2, hx, half_x):
+    """Covered unwrapped x-range ``[a, b]`` of one row, and whether the row must be tested voxel by voxel.
+
+    When the half chord is at least half the window the range is clamped to ``half_x`` (plus slack) and the
+    caller has to test every voxel (``exact`` False). Otherwise both end points satisfy the exact predicate.
+    """
+    w = math.sqrt(r2 - dyz2)
+    if w >= half_x:
+        a, b = _axis_range(cx, half_x, hx)
+        return a, b, False
+    a = math.ceil((cx - w) / hx - 0.5)
+    b = math.floor((cx + w) / hx - 0.5)
+    # make both ends agree with the exact predicate dx^2 + dyz2 <= r2 (the sqrt estimate may be off by an ulp)
+    a, b = _snap_ends(a, b, cx, dyz2, r2, hx)
     return a, b, True
 
 
@@ -452,27 +459,7 @@ def _row_span(cx, w, dyz2, r2, hx, ihx):
     """
     a = math.ceil((cx - w) * ihx - 0.5)
     b = math.floor((cx + w) * ihx - 0.5)
-    while a <= b:
-        dx = (a + 0.5) * hx - cx
-        if dx * dx + dyz2 <= r2:
-            break
-        a += 1
-    while True:
-        dx = (a - 0.5) * hx - cx
-        if dx * dx + dyz2 > r2:
-            break
-        a -= 1
-    while b >= a:
-        dx = (b + 0.5) * hx - cx
-        if dx * dx + dyz2 <= r2:
-            break
-        b -= 1
-    while True:
-        dx = (b + 1.5) * hx - cx
-        if dx * dx + dyz2 > r2:
-            break
-        b += 1
-    return a, b
+    return _snap_ends(a, b, cx, dyz2, r2, hx)
 
 
 # Rows whose span ends are far from a tie skip the exact end tests of `_row_span`. With ``u = 2^-53``, a half

@@ -19,6 +19,7 @@ from PySide6 import QtWidgets
 __all__ = ["FiberView"]
 
 VIEW_NAMES = (("iso", "Iso"), ("x", "X"), ("y", "Y"), ("z", "Z"))
+LIVE_SIDES_BALLS = 10_000  # above this many balls the live tubes have 8 sides instead of 12
 PREVIEW_SECONDS = 0.05  # frames slower than this (< 20 per second) during a run, GUI-bound: line preview
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}
@@ -140,8 +141,10 @@ class FiberView(QtWidgets.QWidget):
         if self.scene is not None:
             for a in (self.scene.actor, self.scene.outline_actor, self.scene.scalar_bar):
                 self.plotter.remove_actor(a, render=False)
+        # fewer tube sides for big systems: a third fewer triangles per frame, the same look at that density
+        sides = 12 if system.n_balls <= LIVE_SIDES_BALLS else 8
         self.scene = Scene(system, color_by=self.color_by, mode=self.mode, balls=self.balls,
-                           overlap=snap.overlap, force=snap.force)
+                           overlap=snap.overlap, force=snap.force, n_sides=sides)
         self.scene.add_to(self.plotter)
         self.plotter.add_actor(self.line_actor, reset_camera=False, name="fiberstudio-preview", render=False)
         self._set_preview(False)

@@ -203,7 +203,10 @@ def test_generate_step_run_pause(win, qtbot):
     last = pk.last
     assert label(win, "status_force") == f"force {last.total:.4g} (stop {pk.stop_limit():.3g})"
     assert label(win, "status_rate").endswith(" steps/s") and float(label(win, "status_rate").split()[0]) > 0
-    assert label(win, "status_overlap") == f"overlap {last.max_overlap:.4g}"
+    # while paused the label shows the overlap of the last step; if the run converged before the pause (small
+    # systems can), the worker finished it and measured the overlap afresh (overlap_too_large keeps it)
+    mo = last.max_overlap if pk.status == "running" else pk.overlap_now()[0]
+    assert label(win, "status_overlap") == f"overlap {mo:.4g}"
     vf = [r["volume_fraction"] for r in pk.history.records if np.isfinite(r["volume_fraction"])][-1]
     assert label(win, "status_vf") == f"vf {vf * 100:.2f} %"
     assert label(win, "status_state") == ("paused" if pk.status == "running" else pk.status)

@@ -368,7 +368,7 @@ def block_max(v: np.ndarray, out: np.ndarray) -> None:
 # The code is written out in one body on purpose: numba calls to helpers that take arrays pay reference
 # counting per call, which costs more than the arithmetic here.
 
-RBLOCK = 1024
+RBLOCK = 256
 NPART = 10
 P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD = range(NPART)
 

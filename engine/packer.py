@@ -136,9 +136,11 @@ class History:
 
 PACKING_KEYS = tuple(k.split(".", 1)[1] for k in FIELDS if k.startswith("packing."))
 
-# Kernels run serially below this many balls: for small systems the thread wake-ups of a parallel region
-# cost more than they save. Serial and parallel kernels give the same bits.
-PARALLEL_MIN_BALLS = 20_000
+# Kernels run serially below this many balls: for tiny systems the thread wake-ups of a parallel region
+# cost more than they save. With blocks of 256 balls (engine.forces.RBLOCK) the parallel step already pays
+# at table1-beta1's 2100 balls on an idle 2-core machine (0.34-0.43 s against 0.52-0.59 s serial to
+# converge). Serial and parallel kernels give the same bits.
+PARALLEL_MIN_BALLS = 1500
 # Verlet skin as a fraction of the interaction distance 2 s r_max (the list is rebuilt when a ball has moved
 # half the skin; it never changes a result, only the speed).
 SKIN_FRACTION = 0.3

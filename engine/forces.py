@@ -355,6 +355,13 @@ def block_max(v: np.ndarray, out: np.ndarray) -> None:
         out[bidx] = s
 
 
+@njit(nogil=True, cache=True)
+def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
+    """Decode a Verlet-list run word (``engine.cellgrid``): its length and the periodic image shift it needs."""
+    return (m & 0xFF, lx * float(((m >> 8) & 0xFF) - 128), ly * float(((m >> 16) & 0xFF) - 128),
+            lz * float(((m >> 24) & 0xFF) - 128))
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Fused packing step over the run-length Verlet list (engine.cellgrid.VerletList), used by engine.packer
 #
@@ -409,11 +416,7 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
         fz = 0.0
         for k in range(rpos[p], rpos[p] + rcnt[p]):
             q0 = np.int64(run_q[k])
-            m = np.int64(run_m[k])
-            ln = m & 0xFF
-            sx = lx * float(((m >> 8) & 0xFF) - 128)
-            sy = ly * float(((m >> 16) & 0xFF) - 128)
-            sz = lz * float(((m >> 24) & 0xFF) - 128)
+            ln, sx, sy, sz = run_shift(np.int64(run_m[k]), lx, ly, lz)
             for q in range(q0, q0 + ln):
                 dx = (px - x[q, 0]) - sx
                 dy = (py - x[q, 1]) - sy
@@ -658,11 +661,7 @@ def _overlap_block(bk, x, r, rpos, rcnt, run_q, run_m, box, softshell, x_build, 
         om = 0.0
         for k in range(rpos[p], rpos[p] + rcnt[p]):
             q0 = np.int64(run_q[k])
-            m = np.int64(run_m[k])
-            ln = m & 0xFF
-            sx = lx * float(((m >> 8) & 0xFF) - 128)
-            sy = ly * float(((m >> 16) & 0xFF) - 128)
-            sz = lz * float(((m >> 24) & 0xFF) - 128)
+            ln, sx, sy, sz = run_shift(np.int64(run_m[k]), lx, ly, lz)
             for q in range(q0, q0 + ln):
                 dx = (px - x[q, 0]) - sx
                 dy = (py - x[q, 1]) - sy

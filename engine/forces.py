@@ -374,15 +374,25 @@ def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
 #
 # The code is written out in one body on purpose: numba calls to helpers that take arrays pay reference
 # counting per call, which costs more than the arithmetic here.
+#
+# Two shortcuts keep the bits of that plain arithmetic. The repulsion first scans the ball's runs without
+# branches for the pairs closer than the reach and keeps them, in order; the force is then summed over those
+# alone (a dropped pair would add +0.0, which leaves a sum started at +0.0 unchanged). The angle friction is
+# exactly 0 or 1 away from its ramp: cosine bounds (``angle_limits``, with margins far above the rounding)
+# decide that without the angle, so atan2 runs only near the ramp.
 
 RBLOCK = 256
 NPART = 10
+PAIR_BUF = np.uint64(512)  # pairs the fused step's scan keeps at a time (whole runs, each at most 255 pairs)
+RUN_BITS = np.uint64(9)
+RUN_BUF = np.uint64(512)  # runs per scan (1 << RUN_BITS)
 P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD = range(NPART)
 
 
 @njit(nogil=True, cache=True)
-def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell, seed,
-                rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
+def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell,
+                seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new,
+                part):
     n = x.shape[0]
     lo = bk * RBLOCK
     hi = min(n, lo + RBLOCK)
@@ -397,6 +407,11 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
     rmax = 0.0
     rmin = math.inf
     bad = 0
+    xf = x.reshape(n * 3)  # the centres as one flat array (unsigned offsets: no wrap-around)
+    hit = np.empty(PAIR_BUF, dtype=np.uint64)  # kept pairs: partner << RUN_BITS | run of the scan
+    hsx = np.empty(RUN_BUF)  # image shift of each run of the scan
+    hsy = np.empty(RUN_BUF)
+    hsz = np.empty(RUN_BUF)
     carry = False
     cwx = 0.0
     cwy = 0.0
@@ -410,26 +425,57 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
             rmin = rp
         if not math.isfinite(rp):
             bad = 1  # the branch-free pair test would skip a NaN radius silently
-        # ---- repulsion (SPEC 3.1), partners in ascending index
+        # ---- repulsion (SPEC 3.1), partners in ascending index. A scan of the ball's runs keeps the pairs
+        # that may add something (closer than the reach; or a distance that overflowed), in order; the force
+        # is then summed over those alone. A pair the scan drops would add +0.0 (w = 0), which leaves a sum
+        # started at +0.0 unchanged: the result is bit for bit that of the sum over every listed pair.
         fx = 0.0
         fy = 0.0
         fz = 0.0
-        for k in range(rpos[p], rpos[p] + rcnt[p]):
-            q0 = np.int64(run_q[k])
-            ln, sx, sy, sz = run_shift(np.int64(run_m[k]), lx, ly, lz)
-            for q in range(q0, q0 + ln):
-                dx = (px - x[q, 0]) - sx
-                dy = (py - x[q, 1]) - sy
-                dz = (pz - x[q, 2]) - sz
+        k = np.int64(rpos[p])
+        kend = k + np.int64(rcnt[p])
+        while k < kend:
+            m = np.uint64(0)
+            nrun = np.uint64(0)
+            while k < kend and nrun < RUN_BUF:
+                ln, sx, sy, sz = run_shift(np.int64(run_m[k]), lx, ly, lz)
+                if m + np.uint64(ln) > PAIR_BUF:
+                    break
+                hsx[nrun] = sx
+                hsy[nrun] = sy
+                hsz[nrun] = sz
+                q0 = np.uint64(run_q[k])
+                tag = (q0 << RUN_BITS) | nrun
+                o = q0 * np.uint64(3)
+                for i in range(ln):
+                    u = np.uint64(i)
+                    oi = o + np.uint64(3) * u
+                    dx = (px - xf[oi]) - sx
+                    dy = (py - xf[oi + np.uint64(1)]) - sy
+                    dz = (pz - xf[oi + np.uint64(2)]) - sz
+                    d2 = dx * dx + dy * dy + dz * dz
+                    reach = softshell * (rp + r[q0 + u])
+                    hit[m] = tag + (u << RUN_BITS)
+                    m += np.uint64((d2 < reach * reach) | (d2 > 1e300))
+                nrun += np.uint64(1)
+                k += 1
+            for t in range(m):
+                h = hit[t]
+                uq = h >> RUN_BITS
+                j = h & np.uint64(RUN_BUF - 1)
+                oi = uq * np.uint64(3)
+                dx = (px - xf[oi]) - hsx[j]
+                dy = (py - xf[oi + np.uint64(1)]) - hsy[j]
+                dz = (pz - xf[oi + np.uint64(2)]) - hsz[j]
                 d2 = dx * dx + dy * dy + dz * dz
-                reach = softshell * (rp + r[q])
-                # branch-free for the common case (the test is unpredictable): non-touching pairs add 0
+                reach = softshell * (rp + r[uq])
                 inside = d2 < reach * reach
                 d = math.sqrt(d2)
                 ov = reach - d if inside else 0.0
                 if ov > omax_b:
                     omax_b = ov
-                cnt_b += 1 if (inside and q > p) else 0
+                q = np.int64(uq)
+                cnt_b += np.int64(inside & (q > p))
                 if d > 1e-12 * reach:
                     w = 0.5 * ov / d
                     fx += w * dx
@@ -497,20 +543,31 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
                         ry += cwy
                         rz += cwz
                         carry = True
-        # ---- open angle spring (SPEC 3.4)
+        # ---- open angle spring (SPEC 3.4). The friction is exactly 1 or 0 away from its ramp: the cosine
+        # bounds of angle_limits decide that without the angle itself (atan2) for most joints.
         if p > fa and p < fb - 1:
             alpha0 = a_orig[p]
             x1x, x1y, x1z = x[p - 1, 0], x[p - 1, 1], x[p - 1, 2]
             x2x, x2y, x2z = x[p + 1, 0], x[p + 1, 1], x[p + 1, 2]
             ax_, ay_, az_ = x1x - px, x1y - py, x1z - pz
             bx_, by_, bz_ = x2x - px, x2y - py, x2z - pz
-            cx = ay_ * bz_ - az_ * by_
-            cy = az_ * bx_ - ax_ * bz_
-            cz = ax_ * by_ - ay_ * bx_
-            alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax_ * bx_ + ay_ * by_ + az_ * bz_)
-            fang = friction(alpha0 - alpha, as_, ae)
+            dot = ax_ * bx_ + ay_ * by_ + az_ * bz_
+            sab = math.sqrt((ax_ * ax_ + ay_ * ay_ + az_ * az_) * (bx_ * bx_ + by_ * by_ + bz_ * bz_))
+            sane = sab > 1e-150 and sab < 1e150
+            if sane and dot > np.float64(alim[p, 0]) * sab:
+                fang = 1.0  # the joint is closed by more than ae: friction(alpha0 - alpha) = 1
+            elif sane and dot < np.float64(alim[p, 1]) * sab:
+                fang = 0.0  # closed by less than as (or opened)
+            else:
+                cx = ay_ * bz_ - az_ * by_
+                cy = az_ * bx_ - ax_ * bz_
+                cz = ax_ * by_ - ay_ * bx_
+                alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), dot)
+                fang = friction(alpha0 - alpha, as_, ae)
             if fang > 0.0:
-                gx, gy, gz = angle_pull(px, py, pz, x1x, x1y, x1z, x2x, x2y, x2z, alpha0, cot_a[p])
+                # cot(alpha0) only where the force acts (no per-ball table: 8 bytes a ball less)
+                gx, gy, gz = angle_pull(px, py, pz, x1x, x1y, x1z, x2x, x2y, x2z, alpha0,
+                                       math.cos(alpha0) / math.sin(alpha0))
                 rx += fang * gx
                 ry += fang * gy
                 rz += fang * gz
@@ -581,30 +638,41 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, 
 
 
 @njit(nogil=True, cache=True, parallel=True)
-def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
+def step_par(x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
     """The fused step (see above), blocks in parallel."""
     for bk in prange(part.shape[0]):
-        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell,
+        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
                     x_new, part)
 
 
 @njit(nogil=True, cache=True)
-def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
+def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
     """The fused step, blocks one after the other (the same bits as :func:`step_par`)."""
     for bk in range(part.shape[0]):
-        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot_a, rpos, rcnt, run_q, run_m, box, softshell,
+        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
                     x_new, part)
 
 
 @njit(nogil=True, cache=True)
-def cot_table(a_orig: np.ndarray, out: np.ndarray) -> None:
-    """``out[i] = cos(a_orig[i]) / sin(a_orig[i])``, the ``c`` of :func:`angle_z0` (the same expression)."""
+def angle_limits(a_orig: np.ndarray, as_: float, ae: float, out: np.ndarray) -> None:
+    """Cosine bounds that decide the angle friction of a joint without its angle.
+
+    ``friction(alpha0 - alpha; as, ae)`` is 1 for ``alpha < alpha0 - ae`` and 0 for ``alpha > alpha0 - as``.
+    ``out[i, 0]`` is above ``cos(alpha0 - ae - 1e-10)`` and ``out[i, 1]`` below ``cos(alpha0 - as + 1e-10)``
+    (float32, rounded outward, with 1e-12 for the rounding of ``a . b / (|a| |b|)``), so
+    ``a . b > out[i, 0] |a| |b|`` means the friction is surely exactly 1 and ``a . b < out[i, 1] |a| |b|``
+    surely exactly 0: the 1e-10 rad margin is far above the error of the angle from ``atan2``. Where a bound
+    cannot hold (an angle beyond [0, pi]) it is 2 or -2.
+    """
     for i in range(a_orig.shape[0]):
-        out[i] = math.cos(a_orig[i]) / math.sin(a_orig[i])
+        t1 = a_orig[i] - ae - 1e-10
+        t0 = a_orig[i] - as_ + 1e-10
+        out[i, 0] = np.float32(math.cos(t1) + 1e-12 + 1e-7) if t1 > 0.0 else np.float32(2.0)
+        out[i, 1] = np.float32(math.cos(t0) - 1e-12 - 1e-7) if t0 < math.pi else np.float32(-2.0)
 
 
 def spring_bounds(ds: float) -> tuple[float, float]:

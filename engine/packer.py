@@ -226,9 +226,10 @@ class Packer:
         self._rmax: float | None = None
         self._have_prev = False  # self._x_new holds the centres the last step started from
         self.list_builds = 0
-        self._cot = np.empty(n)  # cot(a_orig), for the angle force's z0
-        self._cot_of = s.a_orig
-        forces.cot_table(s.a_orig, self._cot)
+        self._limit_key: tuple | None = None  # what the cached stop_limit was computed for
+        self._limit = math.nan
+        self._alim = np.empty((n, 2), dtype=np.float32)  # cosine bounds of the angle friction (angle_limits)
+        self._alim_key: tuple | None = None  # (a_orig, as, ae) they were made for
 
     def _check_buffers(self) -> None:
         """Re-allocate if the system was swapped for another size; keep ``x`` a C-contiguous float64 array."""
@@ -236,9 +237,6 @@ class Packer:
         x = s.x
         if x.shape[0] != self._n:
             self._alloc()
-        if s.a_orig is not self._cot_of:
-            self._cot_of = s.a_orig
-            forces.cot_table(s.a_orig, self._cot)
         if not (x.flags.c_contiguous and x.dtype == np.float64):
             s.x = np.ascontiguousarray(x, dtype=np.float64)
 
@@ -301,10 +299,13 @@ class Packer:
                        self._centre)
             kern = forces.step_par if par else forces.step_ser
             vl = self._vl
-            kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, vl.rpos, vl.rcnt, vl.run_q, vl.run_m,
-                 s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae), spr_lo, spr_hi,
-                 float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot, self._centre,
-                 self._x_build, self._x_new, self._part)
+            if self._alim_key is None or self._alim_key[0] is not s.a_orig or self._alim_key[1:] != (as_, ae):
+                forces.angle_limits(s.a_orig, as_, ae, self._alim)
+                self._alim_key = (s.a_orig, as_, ae)
+            kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._alim, vl.rpos, vl.rcnt, vl.run_q,
+                 vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae),
+                 spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot,
+                 self._centre, self._x_build, self._x_new, self._part)
             momentum = 0.0  # a second attempt has no previous centres any more
             forces.reduce_parts(self._part, red)
             if red[forces.P_RMIN] != self._rmin or red[forces.P_RMAX] > self._rmax:
@@ -348,7 +349,11 @@ class Packer:
     def stop_limit(self) -> float:
         """Convergence limit ``stop_factor * s_W * n`` (s_W the cube root of the window volume)."""
         s = self.system
-        return float(self.config.packing.stop_factor) * float(np.prod(s.box)) ** (1.0 / 3.0) * s.n_fibers
+        key = (self.config._data["packing"]["stop_factor"], s.box.tobytes(), s.n_fibers)
+        if key != self._limit_key:  # the same value, computed once per window and factor (a per-step call)
+            self._limit = float(self.config.packing.stop_factor) * float(np.prod(s.box)) ** (1.0 / 3.0) * s.n_fibers
+            self._limit_key = key
+        return self._limit
 
     # ------------------------------------------------------------------ step
     def step(self, n: int = 1) -> StepRecord | None:

@@ -93,11 +93,7 @@ def run(quick: bool = False) -> dict[str, float]:
     scene = Scene(system)
     moved = system.x + 1e-3
 
-    def update() -> None:
-        scene.update(moved, overlap=zeros)
-        scene.tube_filter.Update()
-
-    out[f"scene_update_{tag}_s"] = _median_time(update)
+    out[f"scene_update_{tag}_s"] = _median_time(lambda: scene.update(moved, overlap=zeros))
     with tempfile.TemporaryDirectory() as d:
         png = Path(d) / "frame.png"
         out[f"render_{w}x{h}_{tag}_s"] = _median_time(lambda: render_system(system, png, size=size))

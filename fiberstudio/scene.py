@@ -7,9 +7,11 @@ A `FiberSystem` (or a saved state) becomes
   ``overlap`` (float64, largest overlap of the ball with any non-related ball), ``force`` (float64, length
   of the force on the ball) and ``ball_index`` (int64, the ball a point belongs to, or the nearer ball for a
   point inserted where a chain is cut at a window face);
-* tubes around the lines, built by a live ``vtkTubeFilter`` (radius varying by point, ends capped). The
-  displayed mesh is the filter's output, so moving the points of ``lines`` in place (`Scene.update`) makes
-  the tubes follow at the next render, with nothing rebuilt in Python;
+* tubes around the lines (radius varying by point, ends capped), a triangle mesh whose fixed topology comes
+  from `fiberstudio.tubes.tube_topology` and whose points and normals a numba kernel
+  (`fiberstudio.tubes.tube_geometry`) rewrites in place when the centres move (`Scene.update`): about 1 ms
+  for 20,000 balls, against 40-90 ms for a ``vtkTubeFilter`` on the GUI thread. Exported tube meshes
+  (`fiberstudio.export`) still come from ``vtkTubeFilter`` (`tube_filter`, `tubes`);
 * a "balls" view: the ball centres drawn by a ``vtkPointGaussianMapper`` as shaded sphere impostors whose
   world-space radius is the ball radius (the chain-of-balls model as it is). These splats render off-screen
   under EGL/Mesa too (checked by ``tests/test_render.py``), so no glyph fallback is needed;
@@ -44,6 +46,7 @@ from vtkmodules.vtkRenderingCore import vtkActor, vtkPointGaussianMapper, vtkPol
 
 from engine.errors import ConfigError
 from engine.system import FiberSystem
+from fiberstudio.tubes import TubeTopology, tube_geometry, tube_topology
 
 __all__ = [
     "COLOR_MODES",
@@ -488,13 +491,23 @@ class Scene:
         Fiber and outline actors; ``actor`` switches mapper between tubes and balls.
     scalar_bar : vtkScalarBarActor
         Visible in the scalar colour modes only.
-    tube_filter : vtkTubeFilter
-        The live tube filter on ``lines``.
+    tube : pyvista.PolyData
+        The displayed tube mesh (float32 points and normals, the point arrays of ``lines`` carried over).
+    n_sides, ring_stride : int
+        Points per tube ring, and a ring at every ``ring_stride``-th line point (and at each line's end);
+        a stride of 2 halves the triangles of chains whose balls overlap by half a radius, with no visible
+        change at screen scale.
     """
 
     def __init__(self, system: FiberSystem, *, color_by: str = "fiber", mode: str = "unwrapped",
                  balls: bool = False, overlap: np.ndarray | None = None, force: np.ndarray | None = None,
-                 n_sides: int = 12) -> None:
+                 n_sides: int = 12, ring_stride: int = 1) -> None:
+        self.n_sides = int(n_sides)
+        self.ring_stride = int(ring_stride)
+        if self.n_sides < 3:
+            raise ConfigError("n_sides", n_sides, "must be at least 3")
+        if self.ring_stride < 1:
+            raise ConfigError("ring_stride", ring_stride, "must be at least 1")
         self.color_by = check_color_by(color_by)
         self.mode = check_mode(mode)
         self.balls = bool(balls)
@@ -513,11 +526,13 @@ class Scene:
         self.lines = pv.PolyData()
         self.balls_data = pv.PolyData()
         self.outline = box_outline(self.box)
-        self.tube_filter = tube_filter(self.lines, n_sides)
+        self.tube = pv.PolyData()
+        self._topo: TubeTopology | None = None
+        self._tube_views: dict[str, np.ndarray] = {}
 
         self.lut = _lookup_table()
         self.tube_mapper = vtkPolyDataMapper()
-        self.tube_mapper.SetInputConnection(self.tube_filter.GetOutputPort())
+        self.tube_mapper.SetInputData(self.tube)
         self.ball_mapper = vtkPointGaussianMapper()
         self.ball_mapper.SetInputData(self.balls_data)
         self.ball_mapper.SetScaleArray("radius")
@@ -589,10 +604,7 @@ class Scene:
     @property
     def mesh(self) -> pv.PolyData:
         """What is displayed: the tube surface, or the ball points in balls view (a current snapshot)."""
-        if self.balls:
-            return self.balls_data
-        self.tube_filter.Update()
-        return pv.wrap(self.tube_filter.GetOutput())
+        return self.balls_data if self.balls else self.tube
 
     def _directions(self) -> np.ndarray:
         return chain_directions(self._x, self.offsets, self._mu)
@@ -614,6 +626,7 @@ class Scene:
         _set_array(new, "orientation_rgb", _orientation_rgb(vtk_to_numpy(pd.GetArray("direction")).reshape(-1, 3)))
         self.lines.shallow_copy(new)
         self.lines.Modified()
+        self._rebuild_tube()
 
         n = self.n_balls
         balls = pv.PolyData()
@@ -626,6 +639,54 @@ class Scene:
             _set_array(balls, k, v)
         self.balls_data.shallow_copy(balls)
         self.balls_data.Modified()
+
+    # the line arrays the tube mesh carries (colours and scalars of the colour modes, and the ball of a point)
+    _TUBE_ARRAYS = ("fiber_id", "radius", "overlap", "force", "ball_index", "fiber_rgb", "orientation_rgb")
+
+    def _rebuild_tube(self) -> None:
+        """New tube topology and arrays for the current ``lines`` (same ``tube`` object), then its geometry."""
+        lines = self.lines
+        n = int(lines.n_points)
+        ca = lines.GetLines()
+        starts = vtk_to_numpy(ca.GetOffsetsArray())[:-1] if ca is not None and ca.GetNumberOfCells() else []
+        topo = tube_topology(np.asarray(starts, dtype=np.int64), n, self.n_sides, self.ring_stride)
+        m = topo.n_points
+        tube = pv.PolyData()
+        vp = vtkPoints()
+        vp.SetData(numpy_to_vtk(np.zeros((m, 3), dtype=np.float32), deep=True))
+        tube.SetPoints(vp)
+        tube.polys = pv.CellArray.from_regular_cells(topo.triangles.reshape(-1, 3))
+        nrm = numpy_to_vtk(np.zeros((m, 3), dtype=np.float32), deep=True)
+        nrm.SetName("Normals")
+        tube.GetPointData().SetNormals(nrm)
+        for k in self._TUBE_ARRAYS:
+            src = vtk_to_numpy(lines.GetPointData().GetArray(k))
+            _set_array(tube, k, src[topo.point_src] if n else src[:0])
+        self.tube.shallow_copy(tube)
+        pd = self.tube.GetPointData()
+        self._tube_views = {k: vtk_to_numpy(pd.GetArray(k)) for k in self._TUBE_ARRAYS}
+        self._tube_views["points"] = vtk_to_numpy(self.tube.GetPoints().GetData())
+        self._tube_views["Normals"] = vtk_to_numpy(pd.GetNormals())
+        self._topo = topo
+        self._update_tube(arrays=False)
+
+    def _update_tube(self, arrays: bool = True, names: tuple[str, ...] | None = None) -> None:
+        """Rewrite the tube's points and normals (and the carried arrays ``names``) in place from ``lines``."""
+        topo, v, lines = self._topo, self._tube_views, self.lines
+        if topo is None:
+            return
+        pd = lines.GetPointData()
+        if topo.n_points:
+            tube_geometry(topo, vtk_to_numpy(lines.GetPoints().GetData()), vtk_to_numpy(pd.GetArray("radius")),
+                          v["points"], v["Normals"])
+        tpd = self.tube.GetPointData()
+        if arrays:
+            for k in names or self._TUBE_ARRAYS:
+                np.take(vtk_to_numpy(pd.GetArray(k)), topo.point_src, axis=0, out=v[k])
+                tpd.GetArray(k).Modified()
+        self.tube.GetPoints().Modified()
+        tpd.GetNormals().Modified()
+        self.tube.Modified()
 
     def _apply_color(self) -> None:
         name = self.color_by
@@ -715,6 +776,7 @@ class Scene:
                 pdata.GetArray(k).Modified()
             data.GetPoints().Modified()
             data.Modified()
+        self._update_tube(names=("radius", "overlap", "force", "orientation_rgb"))
         self._apply_color()
 
     def set_color_by(self, name: str) -> None:
@@ -729,6 +791,7 @@ class Scene:
                     data.point_data["overlap"][:] = ov
                     data.GetPointData().GetArray("overlap").Modified()
                     data.Modified()
+                self._update_tube(names=("overlap",))
             else:
                 self._rebuild()
         self._apply_color()
@@ -740,6 +803,16 @@ class Scene:
             self.mode = name
             self._rebuild()
             self._apply_color()
+
+    def set_tube_detail(self, n_sides: int, ring_stride: int) -> None:
+        """Change the tube's points per ring and ring stride (a new topology for the same ``tube`` object)."""
+        if int(n_sides) < 3:
+            raise ConfigError("n_sides", n_sides, "must be at least 3")
+        if int(ring_stride) < 1:
+            raise ConfigError("ring_stride", ring_stride, "must be at least 1")
+        if (int(n_sides), int(ring_stride)) != (self.n_sides, self.ring_stride):
+            self.n_sides, self.ring_stride = int(n_sides), int(ring_stride)
+            self._rebuild_tube()
 
     def set_balls(self, flag: bool) -> None:
         """Show balls (True) or tubes (False)."""

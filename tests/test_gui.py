@@ -503,3 +503,41 @@ def test_screenshot(win, qtbot, tmp_path):
     else:
         SCREENSHOT.parent.mkdir(exist_ok=True)
         SCREENSHOT.write_bytes(new.read_bytes())
+
+
+def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot, monkeypatch):
+    """The level-of-detail ladder of the live view: tubes -> coarser tubes -> centre lines -> tubes again.
+
+    The frame clock and the frame costs are given (10 frames per second, 60 ms of GUI time each), so the
+    decision logic is tested, not this machine's speed.
+    """
+    import types
+
+    import fiberstudio.gui.view as view_mod
+
+    generate(qtbot, win)
+    idle(qtbot, win)
+    v, sc = win.view, win.view.scene
+    full_sides, full_tris = sc.n_sides, sc.tube.n_cells
+    clock = {"t": 1000.0}
+
+    def tick() -> float:
+        clock["t"] += 0.1
+        return clock["t"]
+
+    monkeypatch.setattr(view_mod, "time", types.SimpleNamespace(perf_counter=tick))
+    v.set_live(True)
+    for seq in range(12):  # cheap frames (slow only because of the packing): nothing changes
+        v.note_frame(seq, cost=0.01)
+    assert not v.coarsened and not v.preview
+    for seq in range(12):
+        v.note_frame(seq, cost=0.06)
+    assert v.coarsened and not v.preview
+    assert (sc.n_sides, sc.ring_stride) == v.coarse
+    assert sc.tube.n_cells < full_tris / 2
+    for seq in range(12):
+        v.note_frame(seq, cost=0.06)
+    assert v.preview and bool(v.line_actor.GetVisibility()) and not bool(sc.actor.GetVisibility())
+    v.set_live(False)
+    assert not v.preview and not v.coarsened and bool(sc.actor.GetVisibility())
+    assert (sc.n_sides, sc.tube.n_cells) == (full_sides, full_tris)

@@ -346,3 +346,27 @@ def test_add_to_plotter(helices):
         assert all(p.renderer.GetViewProps().IsItemPresent(a) for a in actors)
     finally:
         p.close()
+
+
+@pytest.mark.parametrize("mode", sc.DISPLAY_MODES)
+def test_tube_mesh_carries_the_line_values_and_follows_in_place(helices, mode):
+    s = sc.Scene(helices, mode=mode, color_by="force", n_sides=6, ring_stride=2)
+    topo = s._topo
+    for k in ("ball_index", "fiber_id", "radius", "fiber_rgb"):
+        np.testing.assert_array_equal(s.tube[k], np.asarray(s.lines[k])[topo.point_src])
+    # side points sit at the radius from their line point
+    n_side = topo.ring_src.size * topo.n_sides
+    src = topo.point_src[:n_side]
+    d = np.linalg.norm(s.tube.points[:n_side] - s.lines.points[src], axis=1)
+    np.testing.assert_allclose(d, s.lines["radius"][src], rtol=1e-5)
+    if mode == "unwrapped":
+        pts = s.tube.GetPoints()
+        before = np.array(s.tube.points)
+        shift = np.array([0.5, 0.25, -1.0])
+        s.update(helices.x + shift, force=np.arange(helices.n_balls, dtype=np.float64))
+        assert s.tube.GetPoints() is pts  # moved in place
+        np.testing.assert_allclose(s.tube.points, before + shift, atol=1e-4)
+        np.testing.assert_array_equal(s.tube["force"], s.tube["ball_index"].astype(np.float64))
+    with pytest.raises(ConfigError) as e:
+        sc.Scene(helices, ring_stride=0)
+    assert e.value.key == "ring_stride"

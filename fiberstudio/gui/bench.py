@@ -1,10 +1,12 @@
 """Frame rate of the live view while packing: ``python -m fiberstudio.gui.bench [--balls N] [--seconds T]``.
 
 Needs a display (``xvfb-run -a python -m fiberstudio.gui.bench`` for software OpenGL). Opens the window
-with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Table I's density, runs the
-packing for T seconds and prints the view's frames per second, the packing's steps per second, the
-longest stall of a 10 ms GUI-thread heartbeat, and whether the live view fell back to the centre-line
-preview (it does when the frames come slower than 20 per second).
+with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Table I's density, with a
+stop factor small enough that the packing runs throughout, runs the packing for T seconds and prints the
+view's frames per second, the GUI-thread cost and spacing of the frames (medians), the packing's steps per
+second, the longest stall of a 10 ms GUI-thread heartbeat, the tube detail drawn, and whether the live
+view lowered its detail (coarser tubes, then centre lines; it does when a frame costs the GUI thread more
+than 40 ms). ``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
 """
 
 from __future__ import annotations
@@ -14,11 +16,14 @@ import json
 import sys
 import time
 
+import numpy as np
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fiberstudio.gui.bench")
     ap.add_argument("--balls", type=int, default=21000, help="about this many balls (default 21000)")
     ap.add_argument("--seconds", type=float, default=6.0, help="measuring time while running (default 6)")
+    ap.add_argument("--full-detail", action="store_true", help="never lower the live detail")
     args = ap.parse_args(argv)
 
     from PySide6 import QtCore
@@ -31,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     win = open_window(preset_name="table1-beta1", generate=False)
     win.panel.rows["fibers.count"].set_value(n_fibers)
     win.panel.rows["window.size"].set_value(round(side, 3))
+    # the paper's stop limit grows as n^(4/3), the total force as n: 1000 fibers meet it within ~200 steps, so
+    # a much smaller factor keeps the packing running for the whole measurement
+    win.panel.rows["packing.stop_factor"].set_value(1e-6)
 
     def wait(cond, timeout: float) -> bool:
         t = time.perf_counter()
@@ -53,16 +61,34 @@ def main(argv: list[str] | None = None) -> int:
     hb = QtCore.QTimer()
     hb.timeout.connect(beat)
     hb.start(10)
+    if args.full_detail:
+        win.view.note_frame = lambda seq: None
     win.run()
     wait(lambda: win._running and win._snap.running, 30)
     wait(lambda: False, 1.0)  # settle (the live preview switches in here if frames are slow)
+    costs: list[float] = []
+    starts: list[float] = []
+    draw = win.view.update_snapshot
+
+    def timed(snap) -> None:  # the GUI-thread cost of each live frame (scene update + render)
+        starts.append(time.perf_counter())
+        draw(snap)
+        costs.append(time.perf_counter() - starts[-1])
+
+    win.view.update_snapshot = timed
     f0, s0, t0 = win.view.frame_count, win._snap.step, time.perf_counter()
     gaps[0] = 0.0
     wait(lambda: not win._running, args.seconds)
     dt = time.perf_counter() - t0
-    out = {"balls": win._snap.n_balls, "fps": (win.view.frame_count - f0) / dt,
+    frames = win.view.frame_count - f0
+    out = {"balls": win._snap.n_balls, "status": win._snap.status, "step": win._snap.step, "seconds": dt,
+           "frames": frames, "fps": frames / dt,
            "steps_per_second": (win._snap.step - s0) / dt, "max_gui_gap_s": gaps[0],
-           "line_preview": bool(win.view.preview), "platform": app.platformName()}
+           "frame_cost_ms_median": 1e3 * float(np.median(costs)) if costs else None,
+           "frame_interval_ms_median": 1e3 * float(np.median(np.diff(starts))) if len(starts) > 1 else None,
+           "tube_sides_stride": [win.view.scene.n_sides, win.view.scene.ring_stride],
+           "coarse_tubes": bool(win.view.coarsened), "line_preview": bool(win.view.preview),
+           "platform": app.platformName()}
     win.pause()
     wait(lambda: not win.worker.running, 10)
     win.discard_on_close = True

@@ -2,9 +2,11 @@
 
 The scene is built once per system (``Scene(system, ...)``) and then moved in place with
 ``Scene.update(x, r, overlap, force)`` from the worker's snapshots; the GUI thread never computes the
-per-ball overlap itself (it comes with the snapshot). While a run goes on and full-detail frames are slow
-(large systems on software OpenGL), the view shows the live centre lines instead of the tubes or balls, in
-the same colours; full detail comes back as soon as the run stops.
+per-ball overlap itself (it comes with the snapshot). Big systems get 8-sided tubes with rings about a
+radius apart. While a run goes on and frames still come slower than 20 per second because of the GUI (large
+systems on software OpenGL, a busy machine), the view lowers the detail a step at a time: coarser tubes
+(6 sides, rings further apart), then the live centre lines in the same colours. Full detail comes back as
+soon as the run stops.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ from PySide6 import QtWidgets
 __all__ = ["FiberView"]
 
 VIEW_NAMES = (("iso", "Iso"), ("x", "X"), ("y", "Y"), ("z", "Z"))
-LIVE_SIDES_BALLS = 10_000  # above this many balls the live tubes have 8 sides instead of 12
-PREVIEW_SECONDS = 0.05  # frames slower than this (< 20 per second) during a run, GUI-bound: line preview
+LIVE_SIDES_BALLS = 10_000  # above this many balls the tubes have 8 sides and rings about a radius apart
+# a live frame (scene update + render) costing the GUI thread more than this, over the last second, lowers the
+# detail: 40 ms leaves 10 ms of every 50 to the event loop, the plots and the status bar, for 20 frames per second
+FRAME_BUDGET_SECONDS = 0.04
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}
 
@@ -30,6 +34,7 @@ class FiberView(QtWidgets.QWidget):
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
         super().__init__(parent)
+        import pyvista as pv
         from pyvistaqt import QtInteractor
 
         from fiberstudio.scene import COLOR_MODES, DISPLAY_MODES
@@ -76,7 +81,10 @@ class FiberView(QtWidgets.QWidget):
             self.camera_buttons[name] = b
         lay.addLayout(bar)
 
-        self.plotter = QtInteractor(self, off_screen=False, auto_update=False, multi_samples=0)
+        # one headlight instead of pyvista's five-light kit: a quarter less fragment work per frame under software
+        # OpenGL (measured 32 against 40 ms for 21,000 balls), and every face the camera sees is lit
+        self.plotter = QtInteractor(self, off_screen=False, auto_update=False, multi_samples=0, lighting="none")
+        self.plotter.add_light(pv.Light(light_type="headlight"))
         self.plotter.setObjectName("plotter")
         self.plotter.set_background("white", top="#dde4ec")
         try:
@@ -96,6 +104,10 @@ class FiberView(QtWidgets.QWidget):
         self.line_actor.GetProperty().LightingOff()
         self.line_actor.SetVisibility(False)
         self.preview = False
+        self.coarsened = False
+        self.last_cost = 0.0
+        self.detail = (12, 1)
+        self.coarse = (6, 2)
 
         self.scene: Any = None
         self.gen = -1
@@ -135,18 +147,28 @@ class FiberView(QtWidgets.QWidget):
         """Build a new scene for the system of a snapshot (arrays from the snapshot, topology from the system)."""
         from engine.system import FiberSystem
         from fiberstudio.scene import Scene
+        from fiberstudio.tubes import ring_stride
 
         s = snap.packer.system
         system = FiberSystem(snap.x, snap.r, s.mu, s.offsets, s.box, s.mu0, s.d_orig, s.a_orig)
         if self.scene is not None:
             for a in (self.scene.actor, self.scene.outline_actor, self.scene.scalar_bar):
                 self.plotter.remove_actor(a, render=False)
-        # fewer tube sides for big systems: a third fewer triangles per frame, the same look at that density
-        sides = 12 if system.n_balls <= LIVE_SIDES_BALLS else 8
+        # big systems: 8 tube sides instead of 12 and rings about a radius apart instead of at every ball,
+        # a third of the triangles per frame with the same look at the scale a whole window is seen at
+        sides, stride = 12, 1
+        if system.n_balls > LIVE_SIDES_BALLS:
+            sides = 8
+            d = np.asarray(system.d_orig, dtype=np.float64)
+            d = d[d > 0]  # bond lengths (0 where a fiber ends)
+            stride = ring_stride(float(np.median(system.r)), float(np.median(d)) if d.size else 0.0)
+        self.detail = (sides, stride)
+        self.coarse = (6, stride + 1)  # the live level below: about half the triangles again
         self.scene = Scene(system, color_by=self.color_by, mode=self.mode, balls=self.balls,
-                           overlap=snap.overlap, force=snap.force, n_sides=sides)
+                           overlap=snap.overlap, force=snap.force, n_sides=sides, ring_stride=stride)
         self.scene.add_to(self.plotter)
         self.plotter.add_actor(self.line_actor, reset_camera=False, name="fiberstudio-preview", render=False)
+        self.coarsened = False
         self._set_preview(False)
         self.gen = snap.gen
         box = np.asarray(s.box, dtype=np.float64)
@@ -156,41 +178,57 @@ class FiberView(QtWidgets.QWidget):
         self.set_message("")
 
     def update_snapshot(self, snap: Any) -> None:
+        t0 = time.perf_counter()
         if self.scene is None or snap.gen != self.gen:
             self.set_system(snap)
         else:
             self.scene.update(snap.x, r=snap.r, overlap=snap.overlap, force=snap.force)
         self.render()
+        self.last_cost = time.perf_counter() - t0
 
     def set_live(self, live: bool) -> None:
         """A run started (True) or stopped (False); full detail comes back when it stops."""
         self.live = live
-        if not live and self.preview:
+        if not live and (self.preview or self.coarsened):
             self._set_preview(False)
+            self._set_coarse(False)
             self.render()
 
-    def note_frame(self, seq: int) -> None:
-        """A frame of snapshot ``seq`` was drawn while a run goes on.
+    def note_frame(self, seq: int, cost: float | None = None) -> None:
+        """A frame of snapshot ``seq`` was drawn while a run goes on, costing the GUI thread ``cost`` seconds.
 
-        If, over the last second, fewer than 20 frames were drawn while the worker published clearly more
-        snapshots than that (so the GUI, not the packing, is the bottleneck), the live view switches to the
-        centre lines (same colours) until the run stops. On a GPU the tubes of 20,000 balls render in a few
-        ms and this never triggers; with software OpenGL (Mesa llvmpipe under Xvfb) it does.
+        ``cost`` defaults to the last `update_snapshot` (scene update and render). If, over the last second,
+        the median frame cost the GUI thread more than `FRAME_BUDGET_SECONDS` (so it cannot draw 20 frames
+        per second whatever the packing does), the live view lowers its detail until the run stops: first
+        coarser tubes (tube mode only), then the centre lines (same colours). On a GPU the tubes of 20,000
+        balls render in a few ms and this never triggers; with software OpenGL (Mesa llvmpipe under Xvfb) on
+        a busy 2-core machine it can.
         """
         if self.scene is None or not self.live or self.preview:
             return
         now = time.perf_counter()
         fr = self.frame_times_full
-        fr.append((now, seq))
+        fr.append((now, self.last_cost if cost is None else float(cost)))
         while len(fr) > 2 and now - fr[0][0] > 1.0:
             fr.popleft()
         if len(fr) < 4 or now - fr[0][0] < 0.6:
             return
-        dt = now - fr[0][0]
-        fps = (len(fr) - 1) / dt
-        published = (fr[-1][1] - fr[0][1]) / dt
-        if fps < 1.0 / PREVIEW_SECONDS and published > 1.25 * fps:
-            self._set_preview(True)
+        if float(np.median([c for _, c in fr])) > FRAME_BUDGET_SECONDS:
+            if not self.coarsened and not self.balls:
+                self._set_coarse(True)
+            else:
+                self._set_preview(True)
+
+    def _set_coarse(self, on: bool) -> None:
+        """Coarser live tubes (True) or the scene's own detail (False)."""
+        self.coarsened = on
+        self.frame_times_full.clear()
+        if self.scene is not None:
+            self.scene.set_tube_detail(*(self.coarse if on else self.detail))
+            if on:
+                self.set_message("live: coarser tubes (full detail when paused)", render=False)
+            elif not self.preview:
+                self.set_message("", render=False)
 
     def _set_preview(self, on: bool) -> None:
         """Swap the tube/ball actor for a centre-line actor on the same live polylines and colours."""

@@ -32,8 +32,16 @@ from fiberstudio.gui.worker import PackWorker, cli_message
 
 __all__ = ["MainWindow"]
 
-FRAME_MS = 40  # the frame timer: at most 25 redraws per second
+# The GUI timer polls the worker's events and snapshots. Qt restarts an overdue repeating timer a whole
+# interval after the late callback, so a 40 ms timer with 45 ms frames gives one frame every 85 ms (12 per
+# second). While a run goes on it therefore polls every RUN_POLL_MS and draws a new snapshot as soon as
+# MIN_FRAME_SECONDS have passed since the last frame began (at most about 28 frames per second, the rest of
+# the time goes to the packing); otherwise it polls every FRAME_MS.
+FRAME_MS = 40
+RUN_POLL_MS = 5
+MIN_FRAME_SECONDS = 0.035
 PLOT_SECONDS = 0.5  # the curves are redrawn at most this often while a run goes on
+STATUS_SECONDS = 0.25  # and the status bar
 DEFAULT_SIZE = (1280, 800)
 
 STATUS_COLORS = {"running": "#1565c0", "paused": "#555", "generated": "#555", "converged": "#2e7d32",
@@ -77,6 +85,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self._call_id = 0
         self._snap = None
         self._snap_seq = -1
+        self._frame_start = 0.0
+        self._last_status = 0.0
         self._last_plot = 0.0
         self._plot_stale = False
         self._running = False
@@ -380,14 +390,20 @@ class MainWindow(QtWidgets.QMainWindow):
             except Exception as e:  # never let a handler kill the timer
                 self.show_error("Internal error", f"{type(e).__name__}: {e}")
         snap = self.worker.latest()
-        if snap is not None and snap.seq != self._snap_seq:
+        now = time.perf_counter()
+        if snap is not None and snap.seq != self._snap_seq and (
+                not snap.running or now - self._frame_start >= MIN_FRAME_SECONDS):
+            self._frame_start = now
             self._snap_seq = snap.seq
             self._snap = snap
             self.view.update_snapshot(snap)
             if snap.running:
                 self.view.note_frame(snap.seq)
-            self._update_status(snap)
-            self._update_title()
+            if not snap.running or self._status != "running" or now - self._last_status >= STATUS_SECONDS:
+                # every changed label is a repaint the window compositor uploads again: a few per second
+                self._last_status = now
+                self._update_status(snap)
+                self._update_title()
             self._plot_stale = True
         now = time.perf_counter()
         if self._plot_stale and self._snap is not None and (now - self._last_plot >= PLOT_SECONDS or not self._running):
@@ -435,10 +451,12 @@ class MainWindow(QtWidgets.QMainWindow):
                    "loaded": f"opened {d.get('path')}", "reset": "reset to the generated state"}[k]
             self._status_msg(msg)
         elif k == "run_started":
+            self.timer.setInterval(RUN_POLL_MS)
             self._running = True
             self._run_kind = d.get("kind", "run")
             self.view.set_live(True)
         elif k == "run_stopped":
+            self.timer.setInterval(FRAME_MS)
             self._running = False
             self.view.set_live(False)
             reason = d.get("reason")

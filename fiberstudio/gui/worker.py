@@ -92,6 +92,9 @@ def warm_up() -> None:
     from fiberstudio.scene import per_ball_overlap
 
     per_ball_overlap(pk.system)
+    from fiberstudio.tubes import warm_up as warm_tubes
+
+    warm_tubes()  # the view's tube kernel: compiled here, never on the GUI thread
     pk.converged = True  # force the end-step path of finish() so it is compiled too
     pk.finish()
 

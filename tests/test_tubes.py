@@ -1,0 +1,119 @@
+"""The tube mesh of the 3D view (fiberstudio.tubes), checked against closed forms.
+
+* A straight tube of ``n`` sides is a prism over a regular n-gon: its enclosed volume (divergence theorem
+  over the triangles) is ``n/2 r^2 sin(2 pi/n) L``, positive only if every triangle faces outwards.
+* Every side point lies at the ring's radius from its centre, in the plane normal to the tangent, and its
+  normal is the unit offset; cap normals are the tangent.
+* Rings sit at every ``stride``-th point and at each line's end; one-point lines get no tube.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fiberstudio.tubes import ring_stride, tube_geometry, tube_topology
+
+
+def enclosed_volume(points: np.ndarray, triangles: np.ndarray) -> float:
+    a, b, c = (points[triangles[:, k]].astype(np.float64) for k in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def mesh(x, r, starts, n_sides=8, stride=1, dtype=np.float32):
+    topo = tube_topology(np.asarray(starts), len(x), n_sides, stride)
+    p = np.full((topo.n_points, 3), np.nan, dtype=dtype)
+    nrm = np.full_like(p, np.nan)
+    tube_geometry(topo, np.asarray(x, dtype=np.float64), np.asarray(r, dtype=np.float64), p, nrm)
+    return topo, p, nrm
+
+
+@pytest.mark.parametrize("n_sides", [3, 8, 12])
+@pytest.mark.parametrize("stride", [1, 3])
+def test_straight_tube_volume_is_the_prism_volume(n_sides, stride):
+    # an oblique straight line, 11 points over length 10, radius 0.7
+    d = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    x = np.array([3.0, -1.0, 2.0]) + np.outer(np.linspace(0.0, 10.0, 11), d)
+    topo, p, _ = mesh(x, np.full(11, 0.7), [0], n_sides, stride, dtype=np.float64)
+    expect = 0.5 * n_sides * 0.7**2 * np.sin(2 * np.pi / n_sides) * 10.0
+    assert enclosed_volume(p, topo.triangles) == pytest.approx(expect, rel=1e-9)
+
+
+def test_helix_geometry_radius_normals_and_outward_faces():
+    t = np.linspace(0.0, 4 * np.pi, 60)
+    helix = np.stack([3 * np.cos(t), 3 * np.sin(t), 1.5 * t], axis=1)
+    x = np.concatenate([helix, helix[::-1] + 20.0])  # two chains, the second one running backwards
+    r = np.concatenate([np.linspace(0.5, 1.0, 60), np.full(60, 0.8)])
+    topo, p, nrm = mesh(x, r, [0, 60], n_sides=10, stride=2, dtype=np.float64)
+    assert np.all(np.isfinite(p)) and np.all(np.isfinite(nrm))
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-12)
+    n_side = topo.ring_src.size * topo.n_sides
+    src = topo.point_src
+    off = p - x[src]
+    # side points: centre + r * normal; the offset is normal to the ring's tangent (central difference)
+    np.testing.assert_allclose(off[:n_side], r[src[:n_side], None] * nrm[:n_side], atol=1e-12)
+    q = np.repeat(np.arange(topo.ring_src.size), topo.n_sides)
+    prev = topo.ring_src[np.maximum(q - 1, 0)]
+    nxt = topo.ring_src[np.minimum(q + 1, topo.ring_src.size - 1)]
+    first = np.isin(q, topo.ring_starts[:-1])
+    last = np.isin(q, topo.ring_starts[1:] - 1)
+    prev = np.where(first, topo.ring_src[q], prev)
+    nxt = np.where(last, topo.ring_src[q], nxt)
+    tan = x[nxt] - x[prev]
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", off[:n_side], tan), 0.0, atol=1e-10)
+    # cap normals: -t at the start, +t at the end; cap points coincide with the end rings' side points
+    caps = nrm[n_side:].reshape(-1, 2, topo.n_sides, 3)
+    t0 = tan[topo.ring_starts[:-1] * topo.n_sides]
+    t1 = tan[(topo.ring_starts[1:] - 1) * topo.n_sides]
+    np.testing.assert_allclose(caps[:, 0], np.repeat(-t0[:, None], topo.n_sides, axis=1), atol=1e-12)
+    np.testing.assert_allclose(caps[:, 1], np.repeat(t1[:, None], topo.n_sides, axis=1), atol=1e-12)
+    # every triangle faces the way its vertex normals point, and the surface encloses a positive volume
+    tri = p[topo.triangles]
+    face = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(np.einsum("ij,ij->i", face, nrm[topo.triangles].sum(axis=1)) > 0)
+    assert enclosed_volume(p, topo.triangles) > 0
+
+
+def test_rings_at_every_stride_and_line_ends():
+    counts = [1, 2, 5, 7, 8]  # a one-point line gets no tube
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    n = int(sum(counts))
+    topo = tube_topology(starts, n, n_sides=4, stride=3)
+    expect = []
+    for s, c in zip(starts, counts):
+        if c >= 2:
+            expect.append(sorted(set(range(s, s + c - 1, 3)) | {s + c - 1}))
+    assert [list(topo.ring_src[a:b]) for a, b in zip(topo.ring_starts[:-1], topo.ring_starts[1:])] == expect
+    n_rings = sum(len(e) for e in expect)
+    n_tubes = len(expect)
+    assert topo.n_points == (n_rings + 2 * n_tubes) * 4
+    assert len(topo.triangles) == 2 * 4 * (n_rings - n_tubes) + 2 * n_tubes * 2
+    assert topo.triangles.min() >= 0 and topo.triangles.max() < topo.n_points
+    with pytest.raises(ValueError):
+        tube_topology(starts, n, n_sides=2)
+    with pytest.raises(ValueError):
+        tube_topology(starts, n, stride=0)
+
+
+def test_straight_tube_does_not_twist_and_repeated_points_stay_finite():
+    x = np.zeros((6, 3))
+    x[:, 0] = [0.0, 1.0, 1.0, 2.0, 3.0, 3.0]  # two repeated points: no tangent there
+    topo, p, nrm = mesh(x, np.ones(6), [0], n_sides=6)
+    assert np.all(np.isfinite(p)) and np.all(np.isfinite(nrm))
+    side = nrm[: topo.ring_src.size * 6].reshape(-1, 6, 3)
+    np.testing.assert_allclose(side, np.repeat(side[:1], side.shape[0], axis=0), atol=1e-12)
+
+
+def test_ring_stride_keeps_rings_about_a_radius_apart():
+    assert ring_stride(5.0, 2.5) == 2  # Table I: balls r/2 apart
+    assert ring_stride(1.0, 1.0) == 1
+    assert ring_stride(10.0, 0.5) == 4  # capped
+    assert ring_stride(1.0, 0.0) == 1 and ring_stride(float("nan"), 1.0) == 1
+
+
+def test_output_shape_is_checked():
+    topo = tube_topology(np.array([0]), 3, 4)
+    good = np.zeros((topo.n_points, 3), dtype=np.float32)
+    with pytest.raises(ValueError, match="out_normals"):
+        tube_geometry(topo, np.zeros((3, 3)), np.ones(3), good, good[:-1])

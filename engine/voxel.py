@@ -751,7 +751,7 @@ def _count_slabs_ser(tz, starts, ent, cx, cy, cz, r, h, n, half, nw, row_cap):
 
 # Below these sizes the kernels run serially: a parallel region's thread wake-ups cost more than they save.
 PARALLEL_MIN_BALLS = 20_000  # wrapping the centres
-PARALLEL_MIN_VOXELS = 2**22  # counting the covered voxels (the grid size nx * ny * nz)
+PARALLEL_MIN_VOXELS = 2**19  # counting the covered voxels (nx * ny * nz; Table I's 10^6: 1.1-1.3 ms against 1.5 serial)
 
 
 def _check_arrays(x, r):

@@ -541,3 +541,20 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
     v.set_live(False)
     assert not v.preview and not v.coarsened and bool(sc.actor.GetVisibility())
     assert (sc.n_sides, sc.tube.n_cells) == (full_sides, full_tris)
+
+
+def test_text_cursors_stop_blinking_only_while_a_run_goes_on(win, qtbot):
+    """A blinking cursor recomposes the whole window twice a second; a run makes it steady, a stop restores it."""
+    from PySide6 import QtWidgets
+
+    app = QtWidgets.QApplication.instance()
+    flash = app.cursorFlashTime()
+    assert flash > 0
+    generate(qtbot, win)
+    field(win, "fibers.count").setFocus()
+    click(qtbot, button(win, "button_run"))
+    qtbot.waitUntil(lambda: app.cursorFlashTime() == 0, timeout=WAIT)
+    assert win._running
+    click(qtbot, button(win, "button_pause"))
+    idle(qtbot, win)
+    assert app.cursorFlashTime() == flash

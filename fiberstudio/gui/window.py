@@ -87,6 +87,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._snap_seq = -1
         self._frame_start = 0.0
         self._last_status = 0.0
+        self._flash_ms: int | None = None  # the cursor flash time while a run has it steady
         self._last_plot = 0.0
         self._plot_stale = False
         self._running = False
@@ -411,6 +412,23 @@ class MainWindow(QtWidgets.QMainWindow):
             self._last_plot = now
             self._plot_stale = False
 
+    def _steady_cursor(self, on: bool) -> None:
+        """Stop (True) or restore (False) the blinking of text cursors.
+
+        While a run goes on a blinking cursor in a focused field repaints it every 0.5 s, and every repaint
+        recomposes the whole window (the 3D view is a QOpenGLWidget): under software OpenGL that stalled the
+        next frame by 40-100 ms twice a second. The cursor stays visible, only steady.
+        """
+        app = QtWidgets.QApplication.instance()
+        if app is None:
+            return
+        if on and self._flash_ms is None:
+            self._flash_ms = app.cursorFlashTime()
+            app.setCursorFlashTime(0)
+        elif not on and self._flash_ms is not None:
+            app.setCursorFlashTime(self._flash_ms)
+            self._flash_ms = None
+
     def _update_plots(self, snap: Any) -> None:
         from engine.report import requested
 
@@ -452,11 +470,13 @@ class MainWindow(QtWidgets.QMainWindow):
             self._status_msg(msg)
         elif k == "run_started":
             self.timer.setInterval(RUN_POLL_MS)
+            self._steady_cursor(True)
             self._running = True
             self._run_kind = d.get("kind", "run")
             self.view.set_live(True)
         elif k == "run_stopped":
             self.timer.setInterval(FRAME_MS)
+            self._steady_cursor(False)
             self._running = False
             self.view.set_live(False)
             reason = d.get("reason")
@@ -825,6 +845,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         self._closed = True
         self.timer.stop()
+        self._steady_cursor(False)
         self.worker.pause()
         self.worker.shutdown(timeout=10.0)
         for b in list(self.dialogs):

@@ -187,7 +187,8 @@ def test_generate_step_run_pause(win, qtbot):
     type_into(qtbot, win, "packing.rho", "0.25")
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: steps(win) >= 60 and win._running, timeout=WAIT)
-    assert label(win, "status_state") == "running"
+    # the status bar follows the worker's snapshots (a few ms behind the engine's own step counter)
+    qtbot.waitUntil(lambda: label(win, "status_state") == "running", timeout=5000)
     t0 = time.perf_counter()
     click(qtbot, button(win, "button_pause"))
     qtbot.waitUntil(lambda: not win.worker.running, timeout=3000)

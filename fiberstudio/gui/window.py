@@ -392,6 +392,9 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.show_error("Internal error", f"{type(e).__name__}: {e}")
         snap = self.worker.latest()
         now = time.perf_counter()
+        if snap is not None and snap.steps_per_second > 0:
+            # the run's rate (the snapshot that ends a run carries it too), kept for the paused status bar
+            self._rate = snap.steps_per_second
         if snap is not None and snap.seq != self._snap_seq and (
                 not snap.running or now - self._frame_start >= MIN_FRAME_SECONDS):
             self._frame_start = now

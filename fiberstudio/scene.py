@@ -502,12 +502,9 @@ class Scene:
     def __init__(self, system: FiberSystem, *, color_by: str = "fiber", mode: str = "unwrapped",
                  balls: bool = False, overlap: np.ndarray | None = None, force: np.ndarray | None = None,
                  n_sides: int = 12, ring_stride: int = 1) -> None:
-        self.n_sides = int(n_sides)
-        self.ring_stride = int(ring_stride)
-        if self.n_sides < 3:
-            raise ConfigError("n_sides", n_sides, "must be at least 3")
-        if self.ring_stride < 1:
-            raise ConfigError("ring_stride", ring_stride, "must be at least 1")
+        self.n_sides, self.ring_stride = _check_detail(n_sides, ring_stride)
+        self.visible = True
+        self._tube_stale = False
         self.color_by = check_color_by(color_by)
         self.mode = check_mode(mode)
         self.balls = bool(balls)
@@ -604,7 +601,10 @@ class Scene:
     @property
     def mesh(self) -> pv.PolyData:
         """What is displayed: the tube surface, or the ball points in balls view (a current snapshot)."""
-        return self.balls_data if self.balls else self.tube
+        if self.balls:
+            return self.balls_data
+        self._refresh_tube()
+        return self.tube
 
     def _directions(self) -> np.ndarray:
         return chain_directions(self._x, self.offsets, self._mu)
@@ -670,11 +670,20 @@ class Scene:
         self._topo = topo
         self._update_tube(arrays=False)
 
-    def _update_tube(self, arrays: bool = True, names: tuple[str, ...] | None = None) -> None:
-        """Rewrite the tube's points and normals (and the carried arrays ``names``) in place from ``lines``."""
+    def _update_tube(self, arrays: bool = True, names: tuple[str, ...] | None = None, force: bool = False) -> None:
+        """Rewrite the tube's points and normals (and the carried arrays ``names``) in place from ``lines``.
+
+        While the tube is not drawn (balls view, or the scene hidden) nothing is computed; the tube is marked
+        stale and brought up to date in full when it is drawn again (`set_balls`, `set_visible`, `mesh`).
+        """
         topo, v, lines = self._topo, self._tube_views, self.lines
         if topo is None:
             return
+        if not force and (self.balls or not self.visible):
+            self._tube_stale = True
+            return
+        if self._tube_stale:
+            arrays, names, self._tube_stale = True, None, False
         pd = lines.GetPointData()
         if topo.n_points:
             tube_geometry(topo, vtk_to_numpy(lines.GetPoints().GetData()), vtk_to_numpy(pd.GetArray("radius")),
@@ -687,6 +696,11 @@ class Scene:
         self.tube.GetPoints().Modified()
         tpd.GetNormals().Modified()
         self.tube.Modified()
+
+    def _refresh_tube(self) -> None:
+        """Bring a stale tube (moved while not drawn) up to date, in full; else nothing."""
+        if self._tube_stale:
+            self._update_tube(force=True)
 
     def _apply_color(self) -> None:
         name = self.color_by
@@ -806,18 +820,22 @@ class Scene:
 
     def set_tube_detail(self, n_sides: int, ring_stride: int) -> None:
         """Change the tube's points per ring and ring stride (a new topology for the same ``tube`` object)."""
-        if int(n_sides) < 3:
-            raise ConfigError("n_sides", n_sides, "must be at least 3")
-        if int(ring_stride) < 1:
-            raise ConfigError("ring_stride", ring_stride, "must be at least 1")
-        if (int(n_sides), int(ring_stride)) != (self.n_sides, self.ring_stride):
-            self.n_sides, self.ring_stride = int(n_sides), int(ring_stride)
+        detail = _check_detail(n_sides, ring_stride)
+        if detail != (self.n_sides, self.ring_stride):
+            self.n_sides, self.ring_stride = detail
             self._rebuild_tube()
 
     def set_balls(self, flag: bool) -> None:
         """Show balls (True) or tubes (False)."""
         self.balls = bool(flag)
         self._apply_color()
+        self._refresh_tube()
+
+    def set_visible(self, flag: bool) -> None:
+        """Show or hide the fibers (a hidden scene computes no tube geometry until shown again)."""
+        self.visible = bool(flag)
+        self.actor.SetVisibility(self.visible)
+        self._refresh_tube()
 
     def bounds(self) -> tuple[float, float, float, float, float, float]:
         """Bounds of the window together with the displayed geometry."""
@@ -826,6 +844,15 @@ class Scene:
         lo = np.minimum(b[0::2] - rmax, 0.0)
         hi = np.maximum(b[1::2] + rmax, self.box)
         return (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+
+
+def _check_detail(n_sides: int, ring_stride: int) -> tuple[int, int]:
+    """``(n_sides, ring_stride)`` as ints, or a ConfigError naming the bad one."""
+    if int(n_sides) < 3:
+        raise ConfigError("n_sides", n_sides, "must be at least 3")
+    if int(ring_stride) < 1:
+        raise ConfigError("ring_stride", ring_stride, "must be at least 1")
+    return int(n_sides), int(ring_stride)
 
 
 def _orientation_rgb(direction: np.ndarray) -> np.ndarray:

@@ -370,3 +370,23 @@ def test_tube_mesh_carries_the_line_values_and_follows_in_place(helices, mode):
     with pytest.raises(ConfigError) as e:
         sc.Scene(helices, ring_stride=0)
     assert e.value.key == "ring_stride"
+
+
+def test_tube_is_not_computed_while_not_drawn_and_catches_up(helices):
+    s = sc.Scene(helices, color_by="force")
+    shift = np.array([1.0, 2.0, 3.0])
+    s.set_balls(True)
+    before = np.array(s.tube.points)
+    s.update(helices.x + shift, force=np.full(helices.n_balls, 2.0))
+    np.testing.assert_array_equal(s.tube.points, before)  # balls view: the tube was left alone
+    s.set_balls(False)
+    np.testing.assert_allclose(s.tube.points, before + shift, atol=1e-4)
+    np.testing.assert_array_equal(s.tube["force"], 2.0)
+    s.set_visible(False)
+    assert not s.actor.GetVisibility()
+    s.update(helices.x, force=np.full(helices.n_balls, 3.0))
+    np.testing.assert_allclose(s.tube.points, before + shift, atol=1e-4)  # hidden: left alone
+    np.testing.assert_allclose(s.mesh.points, before, atol=1e-4)  # asking for the mesh brings it up to date
+    np.testing.assert_array_equal(s.tube["force"], 3.0)
+    s.set_visible(True)
+    assert s.actor.GetVisibility()

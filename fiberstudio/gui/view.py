@@ -248,11 +248,11 @@ class FiberView(QtWidgets.QWidget):
             m.SetColorMode(src.GetColorMode())
             m.SetUseLookupTableScalarRange(src.GetUseLookupTableScalarRange())
             m.Modified()
-            sc.actor.SetVisibility(False)
+            sc.set_visible(False)
             self.line_actor.SetVisibility(True)
             self.set_message("live preview: centre lines (full detail when paused)")
         else:
-            sc.actor.SetVisibility(True)
+            sc.set_visible(True)
             self.line_actor.SetVisibility(False)
             self.set_message("", render=False)
 

@@ -482,18 +482,18 @@ def test_screenshot(win, qtbot, tmp_path):
     win.panel.preset_combo.setFocus()
     qtbot.wait(300)
     qtbot.waitUntil(lambda: win.plots.estimators.n_points() == 1, timeout=WAIT)
-    img = _qimage_rgb(win.grab().toImage())
+    shot = win.grab_window()
+    img = _qimage_rgb(shot)
     assert img.shape[:2] == (SIZE[1], SIZE[0])
     # not blank: the whole window and the 3D view both have structure, and the view shows coloured fibers
     assert img.std() > 20
-    view = _qimage_rgb(win.view.plotter.grabFramebuffer()) if hasattr(win.view.plotter, "grabFramebuffer") \
-        else win.view.image()
+    view = win.view.image()
     assert view.std() > 15
     sat = view.max(axis=2).astype(int) - view.min(axis=2).astype(int)
     assert (sat > 60).mean() > 0.05, "no coloured fibers in the 3D view"
 
     new = tmp_path / "gui.png"
-    assert win.grab().save(str(new), "PNG")
+    assert shot.save(str(new), "PNG")
     if SCREENSHOT.exists():
         ref = _qimage_rgb(QtGui.QImage(str(SCREENSHOT)))
         assert ref.shape == img.shape, f"{SCREENSHOT} is {ref.shape[1]}x{ref.shape[0]}"
@@ -544,18 +544,31 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
     assert (sc.n_sides, sc.tube.n_cells) == (full_sides, full_tris)
 
 
-def test_text_cursors_stop_blinking_only_while_a_run_goes_on(win, qtbot):
-    """A blinking cursor recomposes the whole window twice a second; a run makes it steady, a stop restores it."""
+def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
+    """While a run goes on: steady text cursors, a short thread switch interval, and the objects that existed at
+    the start kept out of Python's full collections; a stop restores all three."""
+    import gc
+    import sys
+
     from PySide6 import QtWidgets
+
+    import fiberstudio.gui.window as window_mod
 
     app = QtWidgets.QApplication.instance()
     flash = app.cursorFlashTime()
+    interval = sys.getswitchinterval()
     assert flash > 0
+    assert interval != window_mod.RUN_SWITCH_INTERVAL
     generate(qtbot, win)
+    frozen_before = gc.get_freeze_count()
     field(win, "fibers.count").setFocus()
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: app.cursorFlashTime() == 0, timeout=WAIT)
     assert win._running
+    assert sys.getswitchinterval() == window_mod.RUN_SWITCH_INTERVAL
+    assert gc.get_freeze_count() > frozen_before
     click(qtbot, button(win, "button_pause"))
     idle(qtbot, win)
     assert app.cursorFlashTime() == flash
+    assert sys.getswitchinterval() == interval
+    assert gc.get_freeze_count() == 0

@@ -14,12 +14,15 @@ with kind in state, vtp, stl, ply, tiff, vti, png, report, history.
 
 from __future__ import annotations
 
+import gc
 import math
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from engine.config import Config, check_key, load_toml, save_toml
@@ -36,10 +39,16 @@ __all__ = ["MainWindow"]
 # interval after the late callback, so a 40 ms timer with 45 ms frames gives one frame every 85 ms (12 per
 # second). While a run goes on it therefore polls every RUN_POLL_MS and draws a new snapshot as soon as
 # MIN_FRAME_SECONDS have passed since the last frame began (at most about 28 frames per second, the rest of
-# the time goes to the packing); otherwise it polls every FRAME_MS.
+# the time goes to the packing) and MIN_IDLE_SECONDS since it ended: a slow frame is not followed at once by
+# the next one, so the event loop serves input and other timers in between. Otherwise it polls every FRAME_MS.
 FRAME_MS = 40
 RUN_POLL_MS = 5
 MIN_FRAME_SECONDS = 0.035
+MIN_IDLE_SECONDS = 0.012
+# While a run goes on, Python's thread switch interval (5 ms by default). VTK lets go of the GIL inside its
+# calls and takes it back for each return and callback; with the worker running Python between its kernels,
+# every take-back could wait a whole interval, and a frame makes dozens: 90-150 ms renders were seen.
+RUN_SWITCH_INTERVAL = 0.0005
 PLOT_SECONDS = 0.5  # the curves are redrawn at most this often while a run goes on
 STATUS_SECONDS = 0.25  # and the status bar
 DEFAULT_SIZE = (1280, 800)
@@ -69,7 +78,7 @@ def _fmt(v: float, spec: str = ".4g") -> str:
 class MainWindow(QtWidgets.QMainWindow):
     """The app window. ``MainWindow(warmup=True)``; call :meth:`shutdown` (or close it) when done."""
 
-    def __init__(self, *, warmup: bool = True, chunk_seconds: float = 0.04) -> None:
+    def __init__(self, *, warmup: bool = True, chunk_seconds: float = 0.02) -> None:
         super().__init__()
         self.setObjectName("mainWindow")
         self.resize(*DEFAULT_SIZE)
@@ -86,6 +95,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self._snap = None
         self._snap_seq = -1
         self._frame_start = 0.0
+        self._frame_end = 0.0
+        self._gc_frozen = False
+        self._switch_interval: float | None = None  # Python's own while a run has it shortened
         self._last_status = 0.0
         self._flash_ms: int | None = None  # the cursor flash time while a run has it steady
         self._last_plot = 0.0
@@ -395,8 +407,10 @@ class MainWindow(QtWidgets.QMainWindow):
         if snap is not None and snap.steps_per_second > 0:
             # the run's rate (the snapshot that ends a run carries it too), kept for the paused status bar
             self._rate = snap.steps_per_second
+        drew = False
         if snap is not None and snap.seq != self._snap_seq and (
-                not snap.running or now - self._frame_start >= MIN_FRAME_SECONDS):
+                not snap.running or (now - self._frame_start >= MIN_FRAME_SECONDS
+                                     and now - self._frame_end >= MIN_IDLE_SECONDS)):
             self._frame_start = now
             self._snap_seq = snap.seq
             self._snap = snap
@@ -404,13 +418,17 @@ class MainWindow(QtWidgets.QMainWindow):
             if snap.running:
                 self.view.note_frame(snap.seq)
             if not snap.running or self._status != "running" or now - self._last_status >= STATUS_SECONDS:
-                # every changed label is a repaint the window compositor uploads again: a few per second
+                # every changed label is a repaint: a few per second
                 self._last_status = now
                 self._update_status(snap)
                 self._update_title()
             self._plot_stale = True
+            self._frame_end = time.perf_counter()
+            drew = True
         now = time.perf_counter()
-        if self._plot_stale and self._snap is not None and (now - self._last_plot >= PLOT_SECONDS or not self._running):
+        # while a run goes on the curves are redrawn in a tick of their own, not straight after a frame
+        if self._plot_stale and self._snap is not None and (
+                not self._running or (not drew and now - self._last_plot >= PLOT_SECONDS)):
             self._update_plots(self._snap)
             self._last_plot = now
             self._plot_stale = False
@@ -418,9 +436,10 @@ class MainWindow(QtWidgets.QMainWindow):
     def _steady_cursor(self, on: bool) -> None:
         """Stop (True) or restore (False) the blinking of text cursors.
 
-        While a run goes on a blinking cursor in a focused field repaints it every 0.5 s, and every repaint
-        recomposes the whole window (the 3D view is a QOpenGLWidget): under software OpenGL that stalled the
-        next frame by 40-100 ms twice a second. The cursor stays visible, only steady.
+        While a run goes on a blinking cursor in a focused field repaints it every 0.5 s. With an OpenGL-composed
+        window (pyvistaqt 0.13 and later) every repaint recomposed the whole window through software OpenGL,
+        stalling the next frame by 40-100 ms twice a second; with the native 3D view it is one repaint less a
+        blink. The cursor stays visible, only steady.
         """
         app = QtWidgets.QApplication.instance()
         if app is None:
@@ -431,6 +450,31 @@ class MainWindow(QtWidgets.QMainWindow):
         elif not on and self._flash_ms is not None:
             app.setCursorFlashTime(self._flash_ms)
             self._flash_ms = None
+
+    def _quiet_gc(self, on: bool) -> None:
+        """Keep (True) or stop keeping (False) the objects that exist now out of Python's full collections.
+
+        A full (generation 2) collection walks every object of the process, the Qt, VTK and numba
+        wrappers included: 80-100 ms on the GUI thread here. While a run goes on, `gc.freeze` moves what
+        exists at its start to the permanent generation, so a full collection only walks what the run
+        allocates (the snapshots, a few ms). Garbage is still freed by reference counting as before, and
+        `gc.unfreeze` at the end of the run hands everything back to the collector.
+        """
+        if on and not self._gc_frozen:
+            gc.freeze()
+            self._gc_frozen = True
+        elif not on and self._gc_frozen:
+            gc.unfreeze()
+            self._gc_frozen = False
+
+    def _share_gil(self, on: bool) -> None:
+        """Shorten (True) or restore (False) Python's thread switch interval (`RUN_SWITCH_INTERVAL`)."""
+        if on and self._switch_interval is None:
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(RUN_SWITCH_INTERVAL)
+        elif not on and self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
 
     def _update_plots(self, snap: Any) -> None:
         from engine.report import requested
@@ -474,12 +518,16 @@ class MainWindow(QtWidgets.QMainWindow):
         elif k == "run_started":
             self.timer.setInterval(RUN_POLL_MS)
             self._steady_cursor(True)
+            self._quiet_gc(True)
+            self._share_gil(True)
             self._running = True
             self._run_kind = d.get("kind", "run")
             self.view.set_live(True)
         elif k == "run_stopped":
             self.timer.setInterval(FRAME_MS)
             self._steady_cursor(False)
+            self._quiet_gc(False)
+            self._share_gil(False)
             self._running = False
             self.view.set_live(False)
             reason = d.get("reason")
@@ -534,6 +582,26 @@ class MainWindow(QtWidgets.QMainWindow):
             return snap.packer.config.get(key) if snap is not None else None
         except Exception:
             return None
+
+    def grab_window(self) -> QtGui.QImage:
+        """A picture of the whole window, the 3D view included.
+
+        The 3D view is a native window that VTK draws into itself (`QWidget.grab` sees only its
+        background), so its own frame (`FiberView.image`) is painted over it at its place in the window.
+        """
+        img = self.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+        widget = self.view.plotter.interactor
+        frame = np.ascontiguousarray(self.view.image())
+        h, w = frame.shape[:2]
+        qframe = QtGui.QImage(frame.data, w, h, 3 * w, QtGui.QImage.Format.Format_RGB888)
+        top_left = widget.mapTo(self, QtCore.QPoint(0, 0))
+        target = QtCore.QRectF(top_left.x(), top_left.y(), widget.width(), widget.height())
+        painter = QtGui.QPainter(img)
+        try:
+            painter.drawImage(target, qframe)
+        finally:
+            painter.end()
+        return img
 
     # --------------------------------------------------------------------------------------------- dialogs
     def show_error(self, title: str, text: str) -> QtWidgets.QMessageBox:
@@ -849,6 +917,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self._closed = True
         self.timer.stop()
         self._steady_cursor(False)
+        self._quiet_gc(False)
+        self._share_gil(False)
         self.worker.pause()
         self.worker.shutdown(timeout=10.0)
         for b in list(self.dialogs):

@@ -78,7 +78,14 @@ def main(argv: list[str] | None = None) -> int:
     win.view.update_snapshot = timed
     f0, s0, t0 = win.view.frame_count, win._snap.step, time.perf_counter()
     gaps[0] = 0.0
-    wait(lambda: not win._running, args.seconds)
+    # the measured part runs in a real Qt event loop, as the app does (not a processEvents/sleep loop)
+    loop = QtCore.QEventLoop()
+    QtCore.QTimer.singleShot(int(1000 * args.seconds), loop.quit)
+    poll = QtCore.QTimer()
+    poll.timeout.connect(lambda: loop.quit() if not win._running else None)
+    poll.start(50)
+    loop.exec()
+    poll.stop()
     dt = time.perf_counter() - t0
     frames = win.view.frame_count - f0
     out = {"balls": win._snap.n_balls, "status": win._snap.status, "step": win._snap.step, "seconds": dt,

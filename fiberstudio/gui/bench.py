@@ -4,7 +4,7 @@ Needs a display (``xvfb-run -a python -m fiberstudio.gui.bench`` for software Op
 with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Table I's density, with a
 stop factor small enough that the packing runs throughout, runs the packing for T seconds and prints the
 view's frames per second, the GUI-thread cost and spacing of the frames (medians), the packing's steps per
-second, the longest stall of a 10 ms GUI-thread heartbeat, the tube detail drawn, and whether the live
+second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps), the tube detail drawn, and whether the live
 view lowered its detail (coarser tubes, then centre lines; it does when a frame costs the GUI thread more
 than 40 ms). ``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
 """
@@ -51,11 +51,13 @@ def main(argv: list[str] | None = None) -> int:
     win.generate()
     wait(lambda: win._snap is not None and win._snap.n_fibers == n_fibers and win.view.scene is not None, 120)
     gaps = [0.0]
+    all_gaps: list[float] = []
     last = [time.perf_counter()]
 
     def beat() -> None:
         now = time.perf_counter()
         gaps[0] = max(gaps[0], now - last[0])
+        all_gaps.append(now - last[0])
         last[0] = now
 
     hb = QtCore.QTimer()
@@ -78,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     win.view.update_snapshot = timed
     f0, s0, t0 = win.view.frame_count, win._snap.step, time.perf_counter()
     gaps[0] = 0.0
+    all_gaps.clear()
     # the measured part runs in a real Qt event loop, as the app does (not a processEvents/sleep loop)
     loop = QtCore.QEventLoop()
     QtCore.QTimer.singleShot(int(1000 * args.seconds), loop.quit)
@@ -91,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {"balls": win._snap.n_balls, "status": win._snap.status, "step": win._snap.step, "seconds": dt,
            "frames": frames, "fps": frames / dt,
            "steps_per_second": (win._snap.step - s0) / dt, "max_gui_gap_s": gaps[0],
+           "gui_gap_ms_p99": 1e3 * float(np.percentile(all_gaps, 99)) if all_gaps else None,
            "frame_cost_ms_median": 1e3 * float(np.median(costs)) if costs else None,
            "frame_interval_ms_median": 1e3 * float(np.median(np.diff(starts))) if len(starts) > 1 else None,
            "tube_sides_stride": [win.view.scene.n_sides, win.view.scene.ring_stride],

@@ -163,7 +163,7 @@ class FiberView(QtWidgets.QWidget):
             d = d[d > 0]  # bond lengths (0 where a fiber ends)
             stride = ring_stride(float(np.median(system.r)), float(np.median(d)) if d.size else 0.0)
         self.detail = (sides, stride)
-        self.coarse = (6, stride + 1)  # the live level below: about half the triangles again
+        self.coarse = (6, 2 * stride)  # the live level below: about a third of the triangles
         self.scene = Scene(system, color_by=self.color_by, mode=self.mode, balls=self.balls,
                            overlap=snap.overlap, force=snap.force, n_sides=sides, ring_stride=stride)
         self.scene.add_to(self.plotter)

@@ -473,7 +473,7 @@ def _qimage_rgb(q) -> np.ndarray:
 
 def test_screenshot(win, qtbot, tmp_path):
     """Whole window, deterministic state: preset table1-beta1, generated, not stepped, 1280 x 800."""
-    from PySide6 import QtGui
+    from PySide6 import QtCore, QtGui
 
     assert (win.width(), win.height()) == SIZE
     generate(qtbot, win)
@@ -487,7 +487,13 @@ def test_screenshot(win, qtbot, tmp_path):
     assert img.shape[:2] == (SIZE[1], SIZE[0])
     # not blank: the whole window and the 3D view both have structure, and the view shows coloured fibers
     assert img.std() > 20
-    view = win.view.image()
+    # the 3D view is a native window: the picture of the window has its frame painted in at its place
+    wid = win.view.plotter.interactor
+    at = wid.mapTo(win, QtCore.QPoint(0, 0))
+    view = img[at.y():at.y() + wid.height(), at.x():at.x() + wid.width()]
+    own = win.view.image()
+    assert view.shape == own.shape
+    assert float(np.abs(view.astype(float) - own.astype(float)).mean()) < 2.0
     assert view.std() > 15
     sat = view.max(axis=2).astype(int) - view.min(axis=2).astype(int)
     assert (sat > 60).mean() > 0.05, "no coloured fibers in the 3D view"
@@ -572,3 +578,40 @@ def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
     assert app.cursorFlashTime() == flash
     assert sys.getswitchinterval() == interval
     assert gc.get_freeze_count() == 0
+
+
+def test_live_frames_leave_the_event_loop_room(win, qtbot, monkeypatch):
+    """While a run goes on, a frame starts at least MIN_IDLE_SECONDS after the last one ended, and the curves
+    are never redrawn in the same timer tick as a frame. (MIN_FRAME_SECONDS is set to 0, so that the idle gap
+    alone spaces the frames of this small system.)"""
+    import fiberstudio.gui.window as window_mod
+
+    monkeypatch.setattr(window_mod, "MIN_FRAME_SECONDS", 0.0)
+    type_into(qtbot, win, "packing.stop_factor", "1e-9")  # the packing goes on for the whole test
+    generate(qtbot, win)
+    tick = [0]
+    win.timer.timeout.connect(lambda: tick.__setitem__(0, tick[0] + 1))  # runs after _tick, in the same tick
+    frames: list[tuple[int, float, float]] = []
+    plots: list[int] = []
+    draw, replot = win.view.update_snapshot, win._update_plots
+
+    def timed_draw(snap) -> None:
+        t0 = time.perf_counter()
+        draw(snap)
+        if snap.running:
+            frames.append((tick[0], t0, time.perf_counter()))
+
+    def counted_plots(snap) -> None:
+        if snap.running:
+            plots.append(tick[0])
+        replot(snap)
+
+    win.view.update_snapshot = timed_draw
+    win._update_plots = counted_plots
+    click(qtbot, button(win, "button_run"))
+    qtbot.waitUntil(lambda: len(frames) >= 12 and len(plots) >= 2, timeout=WAIT)
+    click(qtbot, button(win, "button_pause"))
+    idle(qtbot, win)
+    for (_, _, e0), (_, s1, _) in zip(frames, frames[1:]):
+        assert s1 - e0 >= window_mod.MIN_IDLE_SECONDS - 1e-6
+    assert not set(plots) & {t for t, _, _ in frames}, "curves redrawn in a frame's tick"

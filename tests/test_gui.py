@@ -562,6 +562,8 @@ def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
 
     app = QtWidgets.QApplication.instance()
     flash = app.cursorFlashTime()
+    # the warm-up has the short interval too, until the window has seen the worker's "ready"
+    qtbot.waitUntil(lambda: sys.getswitchinterval() != window_mod.RUN_SWITCH_INTERVAL, timeout=WAIT)
     interval = sys.getswitchinterval()
     assert flash > 0
     assert interval != window_mod.RUN_SWITCH_INTERVAL

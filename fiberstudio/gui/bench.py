@@ -4,9 +4,10 @@ Needs a display (``xvfb-run -a python -m fiberstudio.gui.bench`` for software Op
 with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Table I's density, with a
 stop factor small enough that the packing runs throughout, runs the packing for T seconds and prints the
 view's frames per second, the GUI-thread cost and spacing of the frames (medians), the packing's steps per
-second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps), the tube detail drawn, and whether the live
-view lowered its detail (coarser tubes, then centre lines; it does when a frame costs the GUI thread more
-than 40 ms). ``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
+second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps), the tube
+detail drawn, and whether the live view lowered its detail (coarser tubes, then centre lines; it does when
+a frame costs the GUI thread more than 40 ms). ``--full-detail`` keeps the full tubes (no lowering) to
+measure them alone.
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ with kind in state, vtp, stl, ply, tiff, vti, png, report, history.
 from __future__ import annotations
 
 import gc
+import importlib
 import math
 import sys
 import time
@@ -52,6 +53,9 @@ RUN_SWITCH_INTERVAL = 0.0005
 PLOT_SECONDS = 0.5  # the curves are redrawn at most this often while a run goes on
 STATUS_SECONDS = 0.25  # and the status bar
 DEFAULT_SIZE = (1280, 800)
+# imported on the GUI thread before the worker starts (see MainWindow.__init__)
+_WORKER_MODULES = ("engine.packer", "engine.randomwalk", "engine.estimators", "engine.report", "fiberstudio.scene",
+                   "fiberstudio.tubes", "fiberstudio.warmup", "scipy.optimize", "scipy.spatial")
 
 STATUS_COLORS = {"running": "#1565c0", "paused": "#555", "generated": "#555", "converged": "#2e7d32",
                  "not_converged": "#c62828", "overlap_too_large": "#c62828", "numerical_error": "#c62828",
@@ -116,7 +120,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.last_error: str | None = None
 
         self._build()
+        # what the warm-up needs is imported here, before the window shows: a first import on the worker
+        # thread would hold the GIL through the module's initialisation (scipy.spatial: about 0.2 s)
+        for name in _WORKER_MODULES:
+            importlib.import_module(name)
         self.worker.start(warmup=warmup)
+        if warmup:
+            self._share_gil(True)  # the warm-up runs Python between kernel loads, like a run
         self.view.set_message("Warming up the packing kernels…")
         self._status_msg("warming up the packing kernels…")
         self.timer = QtCore.QTimer(self)
@@ -491,6 +501,8 @@ class MainWindow(QtWidgets.QMainWindow):
     def _event(self, ev: Any) -> None:
         k, d = ev.kind, ev.data
         if k == "ready":
+            if not self._running:
+                self._share_gil(False)
             self._status_msg(f"packing kernels ready ({d['seconds']:.1f} s)")
             self.view.set_message("" if self._has_system else "Press Generate (Ctrl+G)")
         elif k in ("generated", "loaded", "reset"):

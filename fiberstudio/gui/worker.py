@@ -78,27 +78,6 @@ class _Quit(Exception):
     pass
 
 
-def warm_up() -> None:
-    """Compile (or load from the numba cache) every kernel on a tiny system."""
-    from engine.config import Config
-    from engine.packer import Packer
-    from engine.randomwalk import random_walk
-
-    cfg = Config({"seed": 3, "window": {"size": 40.0}, "fibers": {"count": 4, "length": 10.0, "radius": 2.0},
-                  "estimators": {"every": 1}})
-    pk = Packer(random_walk(cfg), cfg)
-    pk.step(2)
-    pk.overlap_now()
-    from fiberstudio.scene import per_ball_overlap
-
-    per_ball_overlap(pk.system)
-    from fiberstudio.tubes import warm_up as warm_tubes
-
-    warm_tubes()  # the view's tube kernel: compiled here, never on the GUI thread
-    pk.converged = True  # force the end-step path of finish() so it is compiled too
-    pk.finish()
-
-
 class PackWorker:
     """The engine thread. Create it, :meth:`start` it, :meth:`shutdown` it (always) when done.
 
@@ -246,9 +225,13 @@ class PackWorker:
 
     # commands --------------------------------------------------------------------
     def _cmd_warmup(self) -> None:
+        from fiberstudio.warmup import warm_up_in_background
+
         t0 = time.perf_counter()
         try:
-            warm_up()
+            # a cold numba cache is filled by a child process (compiling holds the GIL for up to 0.7 s at a
+            # time), then the kernels are loaded here
+            warm_up_in_background()
         finally:
             self.ready = True
         self._post("ready", seconds=time.perf_counter() - t0)

@@ -124,6 +124,11 @@ class MainWindow(QtWidgets.QMainWindow):
         # thread would hold the GIL through the module's initialisation (scipy.spatial: about 0.2 s)
         for name in _WORKER_MODULES:
             importlib.import_module(name)
+        # and numba's machinery starts here too: the first kernel loaded from its cache, whichever, takes
+        # 0.3-0.5 s with the GIL held for up to 0.2 s at a time; this one is serial and scalar
+        from engine.forces import friction
+
+        friction(0.5, 0.1, 0.2)
         self.worker.start(warmup=warmup)
         if warmup:
             self._share_gil(True)  # the warm-up runs Python between kernel loads, like a run

@@ -5,9 +5,9 @@ with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Ta
 stop factor small enough that the packing runs throughout, runs the packing for T seconds and prints the
 view's frames per second, the GUI-thread cost and spacing of the frames (medians), the packing's steps per
 second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps), the tube
-detail drawn, and whether the live view lowered its detail (coarser tubes, then centre lines; it does when
-a frame costs the GUI thread more than 40 ms). ``--full-detail`` keeps the full tubes (no lowering) to
-measure them alone.
+detail drawn, how long a pause took to stop the packing, and whether the live view lowered its detail
+(coarser tubes, then centre lines; it does when a frame costs the GUI thread more than 40 ms).
+``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
 """
 
 from __future__ import annotations
@@ -101,8 +101,10 @@ def main(argv: list[str] | None = None) -> int:
            "tube_sides_stride": [win.view.scene.n_sides, win.view.scene.ring_stride],
            "coarse_tubes": bool(win.view.coarsened), "line_preview": bool(win.view.preview),
            "platform": app.platformName()}
+    t_pause = time.perf_counter()
     win.pause()
     wait(lambda: not win.worker.running, 10)
+    out["pause_latency_ms"] = 1e3 * (time.perf_counter() - t_pause)
     win.discard_on_close = True
     win.close()
     print(json.dumps(out, indent=2))

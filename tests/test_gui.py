@@ -515,8 +515,8 @@ def test_screenshot(win, qtbot, tmp_path):
 def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot, monkeypatch):
     """The level-of-detail ladder of the live view: tubes -> coarser tubes -> centre lines -> tubes again.
 
-    The frame clock and the frame costs are given (10 frames per second, 60 ms of GUI time each), so the
-    decision logic is tested, not this machine's speed.
+    The frame clock and the frame costs are given (10 frames per second, a third of the frame budget or twice
+    it), so the decision logic is tested, not this machine's speed.
     """
     import types
 
@@ -534,16 +534,21 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
 
     monkeypatch.setattr(view_mod, "time", types.SimpleNamespace(perf_counter=tick))
     v.set_live(True)
+    cheap, slow = view_mod.FRAME_BUDGET_SECONDS / 3, view_mod.FRAME_BUDGET_SECONDS * 2
     for seq in range(12):  # cheap frames (slow only because of the packing): nothing changes
-        v.note_frame(seq, cost=0.01)
+        v.note_frame(seq, cost=cheap)
     assert not v.coarsened and not v.preview
-    for seq in range(12):
-        v.note_frame(seq, cost=0.06)
+    seq = 12
+    while not v.coarsened and seq < 40:  # slow frames: a step down once they are most of the last second
+        v.note_frame(seq, cost=slow)
+        seq += 1
     assert v.coarsened and not v.preview
     assert (sc.n_sides, sc.ring_stride) == v.coarse
     assert sc.tube.n_cells < full_tris / 2
-    for seq in range(12):
-        v.note_frame(seq, cost=0.06)
+    v.note_frame(seq, cost=slow)  # the next frame does not step down again at once
+    assert not v.preview
+    for later in range(seq + 1, seq + 30):
+        v.note_frame(later, cost=slow)
     assert v.preview and bool(v.line_actor.GetVisibility()) and not bool(sc.actor.GetVisibility())
     v.set_live(False)
     assert not v.preview and not v.coarsened and bool(sc.actor.GetVisibility())

@@ -6,7 +6,7 @@ stop factor small enough that the packing runs throughout, runs the packing for 
 view's frames per second, the GUI-thread cost and spacing of the frames (medians), the packing's steps per
 second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps), the tube
 detail drawn, how long a pause took to stop the packing, and whether the live view lowered its detail
-(coarser tubes, then centre lines; it does when a frame costs the GUI thread more than 40 ms).
+(coarser tubes, then centre lines; it does when a frame costs the GUI thread more than 33 ms).
 ``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
 """
 

@@ -23,8 +23,9 @@ __all__ = ["FiberView"]
 VIEW_NAMES = (("iso", "Iso"), ("x", "X"), ("y", "Y"), ("z", "Z"))
 LIVE_SIDES_BALLS = 10_000  # above this many balls the tubes have 8 sides and rings about a radius apart
 # a live frame (scene update + render) costing the GUI thread more than this, over the last second, lowers the
-# detail: 40 ms leaves 10 ms of every 50 to the event loop, the plots and the status bar, for 20 frames per second
-FRAME_BUDGET_SECONDS = 0.04
+# detail: the window leaves at least 12 ms of event loop after a frame (MIN_IDLE_SECONDS) and polls every 5 ms,
+# so 33 ms of frame cost is what 20 frames per second (50 ms each) allow
+FRAME_BUDGET_SECONDS = 0.033
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}
 

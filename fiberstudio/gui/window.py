@@ -2,8 +2,8 @@
 
 Layout: the parameter panel on the left (a dock), the 3D view above the two live plots in the middle, the
 packing actions in a tool bar, the live numbers in the status bar. All engine work runs on the
-:class:`fiberstudio.gui.worker.PackWorker` thread; a 40 ms timer drains its events and copies its newest
-snapshot into the scene, the plots (at most every 0.5 s while running) and the status bar.
+:class:`fiberstudio.gui.worker.PackWorker` thread; a timer (40 ms, 5 ms during runs) drains its events and
+copies its newest snapshot into the scene, the plots (at most every 0.5 s while running) and the status bar.
 
 Object names used by the tests: ``generateButton`` (in the panel), tool bar actions ``action_generate``,
 ``action_step``, ``action_stepn``, ``action_run``, ``action_pause``, ``action_endstep``, ``action_reset``

@@ -588,9 +588,9 @@ def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
 
 
 def test_live_frames_leave_the_event_loop_room(win, qtbot, monkeypatch):
-    """While a run goes on, a frame starts at least MIN_IDLE_SECONDS after the last one ended, and the curves
-    are never redrawn in the same timer tick as a frame. (MIN_FRAME_SECONDS is set to 0, so that the idle gap
-    alone spaces the frames of this small system.)"""
+    """While a run goes on, a frame starts at least MIN_IDLE_SECONDS after the last one ended, the curves are
+    never redrawn in the same timer tick as a frame, and no live frame starts between Pause and the stop.
+    (MIN_FRAME_SECONDS is set to 0, so that the idle gap alone spaces the frames of this small system.)"""
     import fiberstudio.gui.window as window_mod
 
     monkeypatch.setattr(window_mod, "MIN_FRAME_SECONDS", 0.0)
@@ -615,10 +615,20 @@ def test_live_frames_leave_the_event_loop_room(win, qtbot, monkeypatch):
 
     win.view.update_snapshot = timed_draw
     win._update_plots = counted_plots
+    stop_run = win.worker._stop_run
+
+    def slow_stop(reason: str) -> None:  # the last snapshot of the run stays unseen a while before the stop
+        time.sleep(0.2)
+        stop_run(reason)
+
+    win.worker._stop_run = slow_stop
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: len(frames) >= 12 and len(plots) >= 2, timeout=WAIT)
+    t_pause = time.perf_counter()
     click(qtbot, button(win, "button_pause"))
     idle(qtbot, win)
     for (_, _, e0), (_, s1, _) in zip(frames, frames[1:]):
         assert s1 - e0 >= window_mod.MIN_IDLE_SECONDS - 1e-6
     assert not set(plots) & {t for t, _, _ in frames}, "curves redrawn in a frame's tick"
+    # after Pause the live view holds its frames until the run has stopped (the renderer leaves the cores free)
+    assert all(s0 < t_pause for _, s0, _ in frames)

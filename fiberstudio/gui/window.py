@@ -50,6 +50,7 @@ MIN_IDLE_SECONDS = 0.012
 # calls and takes it back for each return and callback; with the worker running Python between its kernels,
 # every take-back could wait a whole interval, and a frame makes dozens: 90-150 ms renders were seen.
 RUN_SWITCH_INTERVAL = 0.0005
+PAUSE_QUIET_SECONDS = 0.5  # the longest the live view holds its frames after a Pause, waiting for the stop
 PLOT_SECONDS = 0.5  # the curves are redrawn at most this often while a run goes on
 STATUS_SECONDS = 0.25  # and the status bar
 DEFAULT_SIZE = (1280, 800)
@@ -100,6 +101,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._snap_seq = -1
         self._frame_start = 0.0
         self._frame_end = 0.0
+        self._pause_asked: float | None = None  # when Pause was asked for, until the run stops
         self._gc_frozen = False
         self._switch_interval: float | None = None  # Python's own while a run has it shortened
         self._last_status = 0.0
@@ -423,8 +425,9 @@ class MainWindow(QtWidgets.QMainWindow):
             # the run's rate (the snapshot that ends a run carries it too), kept for the paused status bar
             self._rate = snap.steps_per_second
         drew = False
+        quiet = self._pause_asked is not None and now - self._pause_asked < PAUSE_QUIET_SECONDS
         if snap is not None and snap.seq != self._snap_seq and (
-                not snap.running or (now - self._frame_start >= MIN_FRAME_SECONDS
+                not snap.running or (not quiet and now - self._frame_start >= MIN_FRAME_SECONDS
                                      and now - self._frame_end >= MIN_IDLE_SECONDS)):
             self._frame_start = now
             self._snap_seq = snap.seq
@@ -533,6 +536,7 @@ class MainWindow(QtWidgets.QMainWindow):
                    "loaded": f"opened {d.get('path')}", "reset": "reset to the generated state"}[k]
             self._status_msg(msg)
         elif k == "run_started":
+            self._pause_asked = None
             self.timer.setInterval(RUN_POLL_MS)
             self._steady_cursor(True)
             self._quiet_gc(True)
@@ -541,6 +545,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._run_kind = d.get("kind", "run")
             self.view.set_live(True)
         elif k == "run_stopped":
+            self._pause_asked = None
             self.timer.setInterval(FRAME_MS)
             self._steady_cursor(False)
             self._quiet_gc(False)
@@ -800,6 +805,9 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def pause(self) -> None:
         self.worker.pause()
+        # no live frames until the worker has stopped (at most PAUSE_QUIET_SECONDS): the renderer's threads
+        # would otherwise share the cores with the step that has to finish first
+        self._pause_asked = time.perf_counter()
 
     def toggle_run(self) -> None:
         if self._running:

@@ -51,13 +51,11 @@ def main(argv: list[str] | None = None) -> int:
     wait(lambda: win.worker.ready, 120)
     win.generate()
     wait(lambda: win._snap is not None and win._snap.n_fibers == n_fibers and win.view.scene is not None, 120)
-    gaps = [0.0]
     all_gaps: list[float] = []
     last = [time.perf_counter()]
 
     def beat() -> None:
         now = time.perf_counter()
-        gaps[0] = max(gaps[0], now - last[0])
         all_gaps.append(now - last[0])
         last[0] = now
 
@@ -80,7 +78,6 @@ def main(argv: list[str] | None = None) -> int:
 
     win.view.update_snapshot = timed
     f0, s0, t0 = win.view.frame_count, win._snap.step, time.perf_counter()
-    gaps[0] = 0.0
     all_gaps.clear()
     # the measured part runs in a real Qt event loop, as the app does (not a processEvents/sleep loop)
     loop = QtCore.QEventLoop()
@@ -94,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     frames = win.view.frame_count - f0
     out = {"balls": win._snap.n_balls, "status": win._snap.status, "step": win._snap.step, "seconds": dt,
            "frames": frames, "fps": frames / dt,
-           "steps_per_second": (win._snap.step - s0) / dt, "max_gui_gap_s": gaps[0],
+           "steps_per_second": (win._snap.step - s0) / dt, "max_gui_gap_s": max(all_gaps, default=0.0),
            "gui_gap_ms_p99": 1e3 * float(np.percentile(all_gaps, 99)) if all_gaps else None,
            "frame_cost_ms_median": 1e3 * float(np.median(costs)) if costs else None,
            "frame_interval_ms_median": 1e3 * float(np.median(np.diff(starts))) if len(starts) > 1 else None,

@@ -451,6 +451,13 @@ class MainWindow(QtWidgets.QMainWindow):
             self._last_plot = now
             self._plot_stale = False
 
+    def _run_settings(self, on: bool) -> None:
+        """Put in place (True) or undo (False) what holds only while a run goes on: steady text cursors,
+        Python's full collections kept off the objects of the start, a short thread switch interval."""
+        self._steady_cursor(on)
+        self._quiet_gc(on)
+        self._share_gil(on)
+
     def _steady_cursor(self, on: bool) -> None:
         """Stop (True) or restore (False) the blinking of text cursors.
 
@@ -538,18 +545,14 @@ class MainWindow(QtWidgets.QMainWindow):
         elif k == "run_started":
             self._pause_asked = None
             self.timer.setInterval(RUN_POLL_MS)
-            self._steady_cursor(True)
-            self._quiet_gc(True)
-            self._share_gil(True)
+            self._run_settings(True)
             self._running = True
             self._run_kind = d.get("kind", "run")
             self.view.set_live(True)
         elif k == "run_stopped":
             self._pause_asked = None
             self.timer.setInterval(FRAME_MS)
-            self._steady_cursor(False)
-            self._quiet_gc(False)
-            self._share_gil(False)
+            self._run_settings(False)
             self._running = False
             self.view.set_live(False)
             reason = d.get("reason")
@@ -941,9 +944,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         self._closed = True
         self.timer.stop()
-        self._steady_cursor(False)
-        self._quiet_gc(False)
-        self._share_gil(False)
+        self._run_settings(False)
         self.worker.pause()
         self.worker.shutdown(timeout=10.0)
         for b in list(self.dialogs):

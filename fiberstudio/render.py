@@ -70,14 +70,16 @@ def setup_camera(plotter: Any, scene: Scene, view: str = "iso", parallel: bool =
     b = np.array(scene.bounds(), dtype=np.float64)
     centre = 0.5 * (b[0::2] + b[1::2])
     d = np.asarray(direction, dtype=np.float64)
-    cam = plotter.camera
+    # the renderer's camera, not ``plotter.camera``: a first access of that resets the camera with a render
+    cam = plotter.renderer.camera
     cam.focal_point = tuple(centre)
     cam.position = tuple(centre + d / np.linalg.norm(d) * float(np.linalg.norm(b[1::2] - b[0::2]) + 1.0))
     cam.up = up
     if parallel:
         plotter.enable_parallel_projection()
     plotter.renderer.ResetCamera(*b)
-    plotter.camera.Zoom(1.15)
+    cam.Zoom(1.15)
+    cam.is_set = True  # set up: pyvista's own default position must not replace it
 
 
 def render_image(system: FiberSystem, *, color_by: str = "fiber", mode: str = "unwrapped",

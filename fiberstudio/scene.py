@@ -741,12 +741,13 @@ class Scene:
         Returns
         -------
         list
-            ``[actor, outline_actor, scalar_bar]``.
+            ``[actor, outline_actor, scalar_bar]``. Nothing is rendered.
         """
         tag = f"{id(self):x}"  # unique names: two scenes in one plotter do not replace each other
-        plotter.add_actor(self.actor, reset_camera=False, name=f"fiberstudio-fibers-{tag}")
-        plotter.add_actor(self.outline_actor, reset_camera=False, name=f"fiberstudio-outline-{tag}")
-        plotter.add_actor(self.scalar_bar, reset_camera=False, name=f"fiberstudio-scalar-bar-{tag}")
+        # no render per actor (each one is a whole frame): the caller renders when it is done
+        plotter.add_actor(self.actor, reset_camera=False, name=f"fiberstudio-fibers-{tag}", render=False)
+        plotter.add_actor(self.outline_actor, reset_camera=False, name=f"fiberstudio-outline-{tag}", render=False)
+        plotter.add_actor(self.scalar_bar, reset_camera=False, name=f"fiberstudio-scalar-bar-{tag}", render=False)
         return [self.actor, self.outline_actor, self.scalar_bar]
 
     def update(self, x: np.ndarray, r: np.ndarray | None = None, overlap: np.ndarray | None = None,

@@ -556,8 +556,8 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
 
 
 def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
-    """While a run goes on: steady text cursors, a short thread switch interval, and the objects that existed at
-    the start kept out of Python's full collections; a stop restores all three."""
+    """While a run goes on: steady text cursors and a short thread switch interval, which a stop restores; the
+    objects that existed at the run's start are kept out of Python's full collections, and stay out."""
     import gc
     import sys
 
@@ -579,12 +579,61 @@ def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
     qtbot.waitUntil(lambda: app.cursorFlashTime() == 0, timeout=WAIT)
     assert win._running
     assert sys.getswitchinterval() == window_mod.RUN_SWITCH_INTERVAL
-    assert gc.get_freeze_count() > frozen_before
+    frozen_run = gc.get_freeze_count()
+    assert frozen_run > frozen_before
     click(qtbot, button(win, "button_pause"))
     idle(qtbot, win)
     assert app.cursorFlashTime() == flash
     assert sys.getswitchinterval() == interval
+    # nothing handed back (a frozen object that dies leaves the count): no full walk over them after the run
+    assert gc.get_freeze_count() > 0.9 * frozen_run
+    assert gc.isenabled()
+
+
+def test_collection_waits_for_the_kernels_and_the_start_stays_frozen(qtbot, monkeypatch):
+    """Automatic collection is off while the kernels load (a full collection there held the GIL for 0.2 s), on
+    again once they are ready, with the objects of the start frozen; shutdown hands them back."""
+    import gc
+    import time
+
+    import fiberstudio.warmup as warmup_mod
+
+    assert gc.isenabled()
+    gc.unfreeze()
+    real = warmup_mod.warm_up_in_background
+    monkeypatch.setattr(warmup_mod, "warm_up_in_background", lambda *a, **k: (time.sleep(1.0), real(*a, **k))[1])
+    w = make_window(qtbot, monkeypatch)
+    try:
+        assert not w.worker.ready
+        assert not gc.isenabled()
+        qtbot.waitUntil(lambda: w.worker.ready and w._gc_froze, timeout=WAIT)
+        assert gc.isenabled()
+        assert gc.get_freeze_count() > 0
+    finally:
+        w.shutdown()
+    assert gc.isenabled()
     assert gc.get_freeze_count() == 0
+
+
+def test_replaced_systems_are_freed(win, qtbot):
+    """With the objects of a run's start frozen, a packer and a scene that Generate replaces are still freed
+    (by reference counting: frozen objects are never collected), so a long session does not grow."""
+    import gc
+    import weakref
+
+    type_into(qtbot, win, "fibers.count", "40")
+    generate(qtbot, win)
+    click(qtbot, button(win, "button_run"))
+    qtbot.waitUntil(lambda: win._running, timeout=WAIT)
+    assert gc.get_freeze_count() > 0
+    click(qtbot, button(win, "button_pause"))
+    idle(qtbot, win)
+    old_packer = weakref.ref(win.worker.packer)
+    old_scene = weakref.ref(win.view.scene)
+    old_snap = weakref.ref(win._snap)
+    generate(qtbot, win)
+    idle(qtbot, win)
+    qtbot.waitUntil(lambda: old_packer() is None and old_scene() is None and old_snap() is None, timeout=10_000)
 
 
 def test_live_frames_leave_the_event_loop_room(win, qtbot, monkeypatch):

@@ -65,6 +65,9 @@ def open_window(source: str | None = None, preset_name: str | None = None, run: 
         win.generate()
     if run:
         win.queue_run()
+    # paint the window once before it shows: the first paint (fonts, styles, layouts) takes 30-40 ms of
+    # the event loop otherwise, at the moment the warm-up contends for the GIL
+    win.grab()
     win.show()
     return win
 

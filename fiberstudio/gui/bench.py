@@ -4,7 +4,8 @@ Needs a display (``xvfb-run -a python -m fiberstudio.gui.bench`` for software Op
 with Table I fibers (l = 50, r = 5, 21 balls each) in a window scaled to keep Table I's density, with a
 stop factor small enough that the packing runs throughout, runs the packing for T seconds and prints the
 view's frames per second, the GUI-thread cost and spacing of the frames (medians), the packing's steps per
-second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps), the tube
+second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps; also the
+longest stalls while the window starts and warms the kernels up, and while it generates the system), the tube
 detail drawn, how long a pause took to stop the packing, and whether the live view lowered its detail
 (coarser tubes, then centre lines; it does when a frame costs the GUI thread more than 33 ms).
 ``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
@@ -34,7 +35,19 @@ def main(argv: list[str] | None = None) -> int:
     app = make_app()
     n_fibers = max(1, round(args.balls / 21))
     side = 100.0 * (n_fibers / 100.0) ** (1.0 / 3.0)
+    all_gaps: list[float] = []
+    last = [time.perf_counter()]
+
+    def beat() -> None:
+        now = time.perf_counter()
+        all_gaps.append(now - last[0])
+        last[0] = now
+
+    hb = QtCore.QTimer()
+    hb.timeout.connect(beat)
     win = open_window(preset_name="table1-beta1", generate=False)
+    last[0] = time.perf_counter()
+    hb.start(10)
     win.panel.rows["fibers.count"].set_value(n_fibers)
     win.panel.rows["window.size"].set_value(round(side, 3))
     # the paper's stop limit grows as n^(4/3), the total force as n: 1000 fibers meet it within ~200 steps, so
@@ -48,20 +61,32 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.002)
         return bool(cond())
 
-    wait(lambda: win.worker.ready, 120)
+    def run_loop_until(cond, timeout: float, then: float = 0.0) -> None:
+        """A real Qt event loop (as the app runs) until ``cond()`` holds, and ``then`` seconds more."""
+        loop = QtCore.QEventLoop()
+        t_end = [time.perf_counter() + timeout]
+
+        def check() -> None:
+            now = time.perf_counter()
+            if cond() and t_end[0] > now + then:
+                t_end[0] = now + then
+            if now >= t_end[0]:
+                loop.quit()
+
+        poll = QtCore.QTimer()
+        poll.timeout.connect(check)
+        poll.start(5)
+        loop.exec()
+        poll.stop()
+
+    # the start: the window shows and the kernels warm up; the GUI thread's longest stall until 0.3 s after
+    run_loop_until(lambda: win.worker.ready, 120, then=0.3)
+    start_gaps = list(all_gaps)
+    all_gaps.clear()
     win.generate()
-    wait(lambda: win._snap is not None and win._snap.n_fibers == n_fibers and win.view.scene is not None, 120)
-    all_gaps: list[float] = []
-    last = [time.perf_counter()]
-
-    def beat() -> None:
-        now = time.perf_counter()
-        all_gaps.append(now - last[0])
-        last[0] = now
-
-    hb = QtCore.QTimer()
-    hb.timeout.connect(beat)
-    hb.start(10)
+    run_loop_until(lambda: win._snap is not None and win._snap.n_fibers == n_fibers and win.view.scene is not None,
+                   120, then=0.3)
+    generate_gaps = list(all_gaps)
     if args.full_detail:
         win.view.note_frame = lambda seq: None
     win.run()
@@ -97,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
            "frame_interval_ms_median": 1e3 * float(np.median(np.diff(starts))) if len(starts) > 1 else None,
            "tube_sides_stride": [win.view.scene.n_sides, win.view.scene.ring_stride],
            "coarse_tubes": bool(win.view.coarsened), "line_preview": bool(win.view.preview),
+           "start_max_gui_gap_s": max(start_gaps, default=0.0),
+           "generate_max_gui_gap_s": max(generate_gaps, default=0.0),
            "platform": app.platformName()}
     t_pause = time.perf_counter()
     win.pause()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +74,7 @@ class _Plot(QtWidgets.QWidget):
         self._user_x = False
         self.plot.getViewBox().sigRangeChangedManually.connect(lambda *_: setattr(self, "_user_x", True))
         self.last_error: str | None = None
+        self.before_save: Callable[[], None] | None = None  # brings the curves up to date (the window's)
 
     # data ---------------------------------------------------------------------------------------------
     def clear_data(self) -> None:
@@ -110,11 +112,15 @@ class _Plot(QtWidgets.QWidget):
                 win.show_error("Save failed", f"{path}: cannot write ({e.strerror or e})")
 
     def save_png(self, path: str | os.PathLike[str]) -> None:
+        if self.before_save is not None:
+            self.before_save()
         img = self.widget.grab().toImage()
         if not img.save(str(path), "PNG"):
             raise OSError(f"cannot write {path}")
 
     def save_csv(self, path: str | os.PathLike[str]) -> None:
+        if self.before_save is not None:
+            self.before_save()
         names, cols = self.columns()
         p = Path(path)
         tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")

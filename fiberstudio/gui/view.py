@@ -38,6 +38,7 @@ class FiberView(QtWidgets.QWidget):
         import pyvista as pv
         from pyvistaqt import QtInteractor
 
+        import fiberstudio.render  # noqa: F401  (imported here, not on the GUI thread's first Generate: 40-60 ms)
         from fiberstudio.scene import COLOR_MODES, DISPLAY_MODES
 
         self.setObjectName("fiberView")
@@ -118,6 +119,7 @@ class FiberView(QtWidgets.QWidget):
         self.frames: deque = deque(maxlen=60)
         self.frame_count = 0
         self.live = False
+        self.render_pending = False  # a new scene waits for its first render (the window's next tick)
 
         self.color_combo.currentTextChanged.connect(self._color_changed)
         self.mode_combo.currentTextChanged.connect(self._mode_changed)
@@ -176,15 +178,18 @@ class FiberView(QtWidgets.QWidget):
         if self._box is None or not np.array_equal(box, self._box):
             self._box = box.copy()
             self.set_camera("iso", render=False)
-        self.set_message("")
+        self.set_message("", render=False)  # the caller renders once
 
     def update_snapshot(self, snap: Any) -> None:
         t0 = time.perf_counter()
         if self.scene is None or snap.gen != self.gen:
+            # a new scene now, its first render in the window's next timer tick: at 20,000 balls building
+            # the scene and rendering it cost the GUI thread 40 + 65 ms, more than 0.1 s in one go
             self.set_system(snap)
+            self.render_pending = True
         else:
             self.scene.update(snap.x, r=snap.r, overlap=snap.overlap, force=snap.force)
-        self.render()
+            self.render()
         self.last_cost = time.perf_counter() - t0
 
     def set_live(self, live: bool) -> None:
@@ -260,6 +265,7 @@ class FiberView(QtWidgets.QWidget):
     def render(self) -> None:
         if getattr(self.plotter, "_closed", False):
             return
+        self.render_pending = False
         t0 = time.perf_counter()
         self.plotter.render()
         now = time.perf_counter()

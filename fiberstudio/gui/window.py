@@ -102,7 +102,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self._frame_start = 0.0
         self._frame_end = 0.0
         self._pause_asked: float | None = None  # when Pause was asked for, until the run stops
-        self._gc_frozen = False
+        self._gc_paused = False  # automatic collection off while the kernels load (the warm-up)
+        self._gc_froze = False  # the window froze objects (gc.freeze), undone at shutdown
         self._switch_interval: float | None = None  # Python's own while a run has it shortened
         self._last_status = 0.0
         self._flash_ms: int | None = None  # the cursor flash time while a run has it steady
@@ -134,6 +135,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.worker.start(warmup=warmup)
         if warmup:
             self._share_gil(True)  # the warm-up runs Python between kernel loads, like a run
+            self._pause_gc()
+        else:
+            self._settle_gc()
         self.view.set_message("Warming up the packing kernels…")
         self._status_msg("warming up the packing kernels…")
         self.timer = QtCore.QTimer(self)
@@ -167,6 +171,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
         self.view = FiberView()
         self.plots = PlotPanel()
+        self.plots.forces.before_save = self.plots.estimators.before_save = self._flush_plots
         split = QtWidgets.QSplitter(QtCore.Qt.Orientation.Vertical)
         split.setObjectName("centralSplitter")
         split.addWidget(self.view)
@@ -443,20 +448,31 @@ class MainWindow(QtWidgets.QMainWindow):
             self._plot_stale = True
             self._frame_end = time.perf_counter()
             drew = True
+        elif self.view.render_pending:  # the first frame of a new scene, a tick after the scene was built
+            self.view.render()
+            self._frame_end = time.perf_counter()
+            drew = True
         now = time.perf_counter()
-        # while a run goes on the curves are redrawn in a tick of their own, not straight after a frame
-        if self._plot_stale and self._snap is not None and (
-                not self._running or (not drew and now - self._last_plot >= PLOT_SECONDS)):
+        # the curves are redrawn in a tick of their own, not straight after a frame (at most every PLOT_SECONDS
+        # while a run goes on)
+        if not drew and (not self._running or now - self._last_plot >= PLOT_SECONDS):
+            self._flush_plots()
+
+    def _flush_plots(self) -> None:
+        """Redraw the curves if a snapshot came since they were drawn (also before a plot is saved)."""
+        if self._plot_stale and self._snap is not None:
             self._update_plots(self._snap)
-            self._last_plot = now
+            self._last_plot = time.perf_counter()
             self._plot_stale = False
 
     def _run_settings(self, on: bool) -> None:
-        """Put in place (True) or undo (False) what holds only while a run goes on: steady text cursors,
-        Python's full collections kept off the objects of the start, a short thread switch interval."""
+        """Put in place (True) or undo (False) what holds only while a run goes on: steady text cursors and
+        a short thread switch interval. A run's start also keeps what exists then out of Python's full
+        collections, for good (:meth:`_freeze_gc`)."""
         self._steady_cursor(on)
-        self._quiet_gc(on)
         self._share_gil(on)
+        if on:
+            self._freeze_gc()
 
     def _steady_cursor(self, on: bool) -> None:
         """Stop (True) or restore (False) the blinking of text cursors.
@@ -476,21 +492,38 @@ class MainWindow(QtWidgets.QMainWindow):
             app.setCursorFlashTime(self._flash_ms)
             self._flash_ms = None
 
-    def _quiet_gc(self, on: bool) -> None:
-        """Keep (True) or stop keeping (False) the objects that exist now out of Python's full collections.
+    def _freeze_gc(self) -> None:
+        """Keep the objects that exist now out of Python's full collections (at the start, and at a run's).
 
         A full (generation 2) collection walks every object of the process, the Qt, VTK and numba
-        wrappers included: 80-100 ms on the GUI thread here. While a run goes on, `gc.freeze` moves what
-        exists at its start to the permanent generation, so a full collection only walks what the run
-        allocates (the snapshots, a few ms). Garbage is still freed by reference counting as before, and
-        `gc.unfreeze` at the end of the run hands everything back to the collector.
+        wrappers included: 80-200 ms on whichever thread allocates, with the GIL held. `gc.freeze` moves
+        what exists to the permanent generation, so a full collection only walks what was allocated since
+        (the snapshots of a run, a few ms). Nothing is handed back at the run's end: `gc.unfreeze` cannot
+        tell the objects of the start from the rest, and would bring back the full walks. What the
+        app replaces (a packer, its snapshots, the scene) is freed by reference counting, frozen or not
+        (``test_replaced_systems_are_freed``); only cyclic garbage made before a run waits for
+        :meth:`shutdown`.
         """
-        if on and not self._gc_frozen:
-            gc.freeze()
-            self._gc_frozen = True
-        elif not on and self._gc_frozen:
-            gc.unfreeze()
-            self._gc_frozen = False
+        gc.freeze()
+        self._gc_froze = True
+
+    def _pause_gc(self) -> None:
+        """Turn automatic collection off while the warm-up loads the kernels.
+
+        Loading them makes so many objects that a full collection follows, on the worker thread with the
+        GIL held: 0.2 s measured on a first start. :meth:`_settle_gc` turns it back on.
+        """
+        if gc.isenabled():
+            gc.disable()
+            self._gc_paused = True
+
+    def _settle_gc(self) -> None:
+        """Once the kernels are ready: freeze the objects of the start (modules, kernels, Qt and VTK
+        wrappers, all as long-lived as the app) and turn automatic collection back on."""
+        self._freeze_gc()
+        if self._gc_paused:
+            gc.enable()
+            self._gc_paused = False
 
     def _share_gil(self, on: bool) -> None:
         """Shorten (True) or restore (False) Python's thread switch interval (`RUN_SWITCH_INTERVAL`)."""
@@ -518,6 +551,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if k == "ready":
             if not self._running:
                 self._share_gil(False)
+            self._settle_gc()
             self._status_msg(f"packing kernels ready ({d['seconds']:.1f} s)")
             self.view.set_message("" if self._has_system else "Press Generate (Ctrl+G)")
         elif k in ("generated", "loaded", "reset"):
@@ -945,6 +979,12 @@ class MainWindow(QtWidgets.QMainWindow):
         self._closed = True
         self.timer.stop()
         self._run_settings(False)
+        if self._gc_paused:
+            gc.enable()
+            self._gc_paused = False
+        if self._gc_froze:  # the app's objects go back to the collector as it ends
+            gc.unfreeze()
+            self._gc_froze = False
         self.worker.pause()
         self.worker.shutdown(timeout=10.0)
         for b in list(self.dialogs):

@@ -38,7 +38,12 @@ run: $(STAMP)
 test: $(STAMP) system-deps
 	$(XVFB) $(BIN)/python -m pytest -q
 
-bench: $(STAMP) system-deps
+# the benchmarks also time LAMMPS (PyPI build, about 370 MB with its MPI) next to the packing step
+$(VENV)/.reference: $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[reference]"
+	touch $(VENV)/.reference
+
+bench: $(STAMP) $(VENV)/.reference system-deps
 	$(BIN)/python -m benchmarks
 
 screenshots: $(STAMP) system-deps

@@ -681,3 +681,28 @@ def test_live_frames_leave_the_event_loop_room(win, qtbot, monkeypatch):
     assert not set(plots) & {t for t, _, _ in frames}, "curves redrawn in a frame's tick"
     # after Pause the live view holds its frames until the run has stopped (the renderer leaves the cores free)
     assert all(s0 < t_pause for _, s0, _ in frames)
+
+
+def test_a_new_scene_and_view_changes_render_in_a_pass_of_their_own(win, qtbot):
+    """Building a new scene (Generate) and changing the colour or display mode do not render in the same call:
+    the render follows at the event loop's next pass (at 20,000 balls each half costs up to 65 ms)."""
+    v = win.view
+    seen = []
+    draw = v.update_snapshot
+
+    def watched(snap):
+        new = v.scene is None or snap.gen != v.gen
+        n = v.frame_count
+        draw(snap)
+        seen.append((new, v.frame_count - n, v.render_pending))
+
+    v.update_snapshot = watched
+    generate(qtbot, win)
+    assert any(new for new, _, _ in seen)
+    assert all(rendered == 0 and pending for new, rendered, pending in seen if new)
+    qtbot.waitUntil(lambda: not v.render_pending, timeout=5000)
+    for combo in (v.color_combo, v.mode_combo):
+        n = v.frame_count
+        combo.setCurrentIndex(1)
+        assert v.frame_count == n and v.render_pending
+        qtbot.waitUntil(lambda n=n: v.frame_count == n + 1 and not v.render_pending, timeout=5000)

@@ -16,7 +16,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from PySide6 import QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 __all__ = ["FiberView"]
 
@@ -119,7 +119,7 @@ class FiberView(QtWidgets.QWidget):
         self.frames: deque = deque(maxlen=60)
         self.frame_count = 0
         self.live = False
-        self.render_pending = False  # a new scene waits for its first render (the window's next tick)
+        self.render_pending = False  # a change waits for its render (`request_render`)
 
         self.color_combo.currentTextChanged.connect(self._color_changed)
         self.mode_combo.currentTextChanged.connect(self._mode_changed)
@@ -183,10 +183,10 @@ class FiberView(QtWidgets.QWidget):
     def update_snapshot(self, snap: Any) -> None:
         t0 = time.perf_counter()
         if self.scene is None or snap.gen != self.gen:
-            # a new scene now, its first render in the window's next timer tick: at 20,000 balls building
-            # the scene and rendering it cost the GUI thread 40 + 65 ms, more than 0.1 s in one go
+            # a new scene now, its first render in a pass of the event loop of its own: at 20,000 balls
+            # building the scene and rendering it cost the GUI thread 40 + 65 ms, more than 0.1 s in one go
             self.set_system(snap)
-            self.render_pending = True
+            self.request_render()
         else:
             self.scene.update(snap.x, r=snap.r, overlap=snap.overlap, force=snap.force)
             self.render()
@@ -293,10 +293,22 @@ class FiberView(QtWidgets.QWidget):
         if render:
             self.render()
 
+    def request_render(self) -> None:
+        """Render from a timer of its own, so that a change and its render each take a pass of the event loop
+        (a colour, display or draw mode change, or a new scene: each can cost as much as a render). A timer,
+        not a zero-delay call: Qt runs those before the timers that are due, a heartbeat included."""
+        if not self.render_pending:
+            self.render_pending = True
+            QtCore.QTimer.singleShot(1, self._render_if_pending)
+
+    def _render_if_pending(self) -> None:
+        if self.render_pending:
+            self.render()
+
     def _refresh(self) -> None:
         if self.preview:
             self._set_preview(True)
-        self.render()
+        self.request_render()
 
     def _color_changed(self, name: str) -> None:
         if self.scene is not None:

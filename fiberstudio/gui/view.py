@@ -183,10 +183,11 @@ class FiberView(QtWidgets.QWidget):
     def update_snapshot(self, snap: Any) -> None:
         t0 = time.perf_counter()
         if self.scene is None or snap.gen != self.gen:
-            # a new scene now, its first render in a pass of the event loop of its own: at 20,000 balls
-            # building the scene and rendering it cost the GUI thread 40 + 65 ms, more than 0.1 s in one go
+            # a new scene now, its first render in the window's next timer tick: at 20,000 balls building
+            # the scene and rendering it cost the GUI thread 40 + 65 ms, more than 0.1 s in one go (the
+            # tick also keeps the curves out of the render's pass, which a timer of the view's own did not)
             self.set_system(snap)
-            self.request_render()
+            self.render_pending = True
         else:
             self.scene.update(snap.x, r=snap.r, overlap=snap.overlap, force=snap.force)
             self.render()

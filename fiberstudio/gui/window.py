@@ -448,6 +448,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self._plot_stale = True
             self._frame_end = time.perf_counter()
             drew = True
+        elif self.view.render_pending:  # the first frame of a new scene, a tick after the scene was built
+            self.view.render()
+            self._frame_end = time.perf_counter()
+            drew = True
         now = time.perf_counter()
         # the curves are redrawn in a tick of their own, not straight after a frame (at most every PLOT_SECONDS
         # while a run goes on)

@@ -296,8 +296,9 @@ class FiberView(QtWidgets.QWidget):
 
     def request_render(self) -> None:
         """Render from a timer of its own, so that a change and its render each take a pass of the event loop
-        (a colour, display or draw mode change, or a new scene: each can cost as much as a render). A timer,
-        not a zero-delay call: Qt runs those before the timers that are due, a heartbeat included."""
+        (a colour, display or draw mode change can cost as much as a render). A timer, not a zero-delay call:
+        Qt runs those before the timers that are due, a heartbeat included. (A new scene's first render comes
+        from the window's next tick instead, see `update_snapshot`.)"""
         if not self.render_pending:
             self.render_pending = True
             QtCore.QTimer.singleShot(1, self._render_if_pending)

@@ -615,6 +615,29 @@ def test_collection_waits_for_the_kernels_and_the_start_stays_frozen(qtbot, monk
     assert gc.get_freeze_count() == 0
 
 
+def test_a_failed_warm_up_still_ends_the_warm_up_settings(qtbot, monkeypatch):
+    """If the warm-up fails, the window says so in a dialog and still turns collection back on and restores
+    the thread switch interval (the worker posts "ready" whatever happened)."""
+    import gc
+    import sys
+
+    import fiberstudio.gui.window as window_mod
+    import fiberstudio.warmup as warmup_mod
+
+    def broken(*a, **k):
+        raise RuntimeError("no kernels today")
+
+    monkeypatch.setattr(warmup_mod, "warm_up_in_background", broken)
+    w = make_window(qtbot, monkeypatch)
+    try:
+        qtbot.waitUntil(lambda: w.last_error is not None, timeout=WAIT)
+        assert "no kernels today" in w.last_error
+        assert gc.isenabled() and w._gc_froze
+        assert sys.getswitchinterval() != window_mod.RUN_SWITCH_INTERVAL
+    finally:
+        w.shutdown()
+
+
 def test_replaced_systems_are_freed(win, qtbot):
     """With the objects of a run's start frozen, a packer and a scene that Generate replaces are still freed
     (by reference counting: frozen objects are never collected), so a long session does not grow."""

@@ -233,8 +233,10 @@ class PackWorker:
             # time), then the kernels are loaded here
             warm_up_in_background()
         finally:
+            # "ready" also after a failed warm-up (whose error follows): the window ends its warm-up
+            # settings then, and the kernels compile on first use
             self.ready = True
-        self._post("ready", seconds=time.perf_counter() - t0)
+            self._post("ready", seconds=time.perf_counter() - t0)
 
     def _new_packer(self, packer: Any, event_kind: str, /, **info: Any) -> None:
         self._target = None

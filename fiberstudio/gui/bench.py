@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     # a much smaller factor keeps the packing running for the whole measurement
     win.panel.rows["packing.stop_factor"].set_value(1e-6)
 
-    def wait(cond, timeout: float) -> bool:
+    def wait(cond, timeout: float) -> bool:  # polls every 2 ms: the resolution of the pause latency
         t = time.perf_counter()
         while not cond() and time.perf_counter() - t < timeout:
             app.processEvents()
@@ -90,8 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.full_detail:
         win.view.note_frame = lambda seq: None
     win.run()
-    wait(lambda: win._running and win._snap.running, 30)
-    wait(lambda: False, 1.0)  # settle (the live preview switches in here if frames are slow)
+    # running, then 1 s to settle (the live preview switches in here if frames are slow)
+    run_loop_until(lambda: win._running and win._snap.running, 30, then=1.0)
     costs: list[float] = []
     starts: list[float] = []
     draw = win.view.update_snapshot
@@ -104,14 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     win.view.update_snapshot = timed
     f0, s0, t0 = win.view.frame_count, win._snap.step, time.perf_counter()
     all_gaps.clear()
-    # the measured part runs in a real Qt event loop, as the app does (not a processEvents/sleep loop)
-    loop = QtCore.QEventLoop()
-    QtCore.QTimer.singleShot(int(1000 * args.seconds), loop.quit)
-    poll = QtCore.QTimer()
-    poll.timeout.connect(lambda: loop.quit() if not win._running else None)
-    poll.start(50)
-    loop.exec()
-    poll.stop()
+    run_loop_until(lambda: not win._running, args.seconds)  # the measured part (it ends early if the run does)
     dt = time.perf_counter() - t0
     frames = win.view.frame_count - f0
     out = {"balls": win._snap.n_balls, "status": win._snap.status, "step": win._snap.step, "seconds": dt,

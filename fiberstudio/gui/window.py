@@ -521,6 +521,10 @@ class MainWindow(QtWidgets.QMainWindow):
         """Once the kernels are ready: freeze the objects of the start (modules, kernels, Qt and VTK
         wrappers, all as long-lived as the app) and turn automatic collection back on."""
         self._freeze_gc()
+        self._resume_gc()
+
+    def _resume_gc(self) -> None:
+        """Turn automatic collection back on if :meth:`_pause_gc` turned it off."""
         if self._gc_paused:
             gc.enable()
             self._gc_paused = False
@@ -979,9 +983,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._closed = True
         self.timer.stop()
         self._run_settings(False)
-        if self._gc_paused:
-            gc.enable()
-            self._gc_paused = False
+        self._resume_gc()
         if self._gc_froze:  # the app's objects go back to the collector as it ends
             gc.unfreeze()
             self._gc_froze = False

@@ -378,8 +378,9 @@ def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
 # Two shortcuts keep the bits of that plain arithmetic. The repulsion first scans the ball's runs without
 # branches for the pairs closer than the reach and keeps them, in order; the force is then summed over those
 # alone (a dropped pair would add +0.0, which leaves a sum started at +0.0 unchanged). The angle friction is
-# exactly 0 or 1 away from its ramp: cosine bounds (``angle_limits``, with margins far above the rounding)
-# decide that without the angle, so atan2 runs only near the ramp.
+# exactly 0 or 1 away from its ramp: cosine bounds (``angle_bounds``, with margins far above the rounding)
+# decide that without the angle, so atan2 runs only near the ramp. Both the bounds and the pull take
+# cot(alpha0) from a per-ball table (``joint_cot``): a sine and a cosine less for most balls.
 
 RBLOCK = 256
 NPART = 10
@@ -390,7 +391,7 @@ P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD = r
 
 
 @njit(nogil=True, cache=True)
-def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell,
+def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                 seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new,
                 part):
     n = x.shape[0]
@@ -544,7 +545,7 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, r
                         rz += cwz
                         carry = True
         # ---- open angle spring (SPEC 3.4). The friction is exactly 1 or 0 away from its ramp: the cosine
-        # bounds of angle_limits decide that without the angle itself (atan2) for most joints.
+        # bounds of angle_bounds decide that without the angle itself (atan2) for most joints.
         if p > fa and p < fb - 1:
             alpha0 = a_orig[p]
             x1x, x1y, x1z = x[p - 1, 0], x[p - 1, 1], x[p - 1, 2]
@@ -554,9 +555,11 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, r
             dot = ax_ * bx_ + ay_ * by_ + az_ * bz_
             sab = math.sqrt((ax_ * ax_ + ay_ * ay_ + az_ * az_) * (bx_ * bx_ + by_ * by_ + bz_ * bz_))
             sane = sab > 1e-150 and sab < 1e150
-            if sane and dot > np.float64(alim[p, 0]) * sab:
+            c = cot[p]
+            b1, b0 = angle_bounds(alpha0, c, abnd)
+            if sane and dot > b1 * sab:
                 fang = 1.0  # the joint is closed by more than ae: friction(alpha0 - alpha) = 1
-            elif sane and dot < np.float64(alim[p, 1]) * sab:
+            elif sane and dot < b0 * sab:
                 fang = 0.0  # closed by less than as (or opened)
             else:
                 cx = ay_ * bz_ - az_ * by_
@@ -565,9 +568,7 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, r
                 alpha = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), dot)
                 fang = friction(alpha0 - alpha, as_, ae)
             if fang > 0.0:
-                # cot(alpha0) only where the force acts (no per-ball table: 8 bytes a ball less)
-                gx, gy, gz = angle_pull(px, py, pz, x1x, x1y, x1z, x2x, x2y, x2z, alpha0,
-                                       math.cos(alpha0) / math.sin(alpha0))
+                gx, gy, gz = angle_pull(px, py, pz, x1x, x1y, x1z, x2x, x2y, x2z, alpha0, c)
                 rx += fang * gx
                 ry += fang * gy
                 rz += fang * gz
@@ -638,41 +639,74 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, r
 
 
 @njit(nogil=True, cache=True, parallel=True)
-def step_par(x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
+def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
     """The fused step (see above), blocks in parallel."""
     for bk in prange(part.shape[0]):
-        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell,
+        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
                     x_new, part)
 
 
 @njit(nogil=True, cache=True)
-def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
+def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
     """The fused step, blocks one after the other (the same bits as :func:`step_par`)."""
     for bk in range(part.shape[0]):
-        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, alim, rpos, rcnt, run_q, run_m, box, softshell,
+        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
                     x_new, part)
 
 
 @njit(nogil=True, cache=True)
-def angle_limits(a_orig: np.ndarray, as_: float, ae: float, out: np.ndarray) -> None:
-    """Cosine bounds that decide the angle friction of a joint without its angle.
+def joint_cot(a_orig: np.ndarray, out: np.ndarray) -> None:
+    """``cot(alpha0)`` of every joint, ``cos(alpha0) / sin(alpha0)`` (the angle pull's ``c``); inf where the
+    sine is 0."""
+    for i in range(a_orig.shape[0]):
+        sn = math.sin(a_orig[i])
+        cs = math.cos(a_orig[i])
+        out[i] = cs / sn if sn != 0.0 else math.copysign(math.inf, cs)
+
+
+ANGLE_MARGIN = 1e-10  # rad: the break points of the shortcut sit this much inside the ramp's
+COS_MARGIN = 1e-11  # and their cosines this much farther out (the rounding of a . b / (|a| |b|) is ~1e-15)
+
+
+def angle_bound_consts(as_: float, ae: float) -> np.ndarray:
+    """Constants of :func:`angle_bounds` for the friction ramp ``[as, ae]`` (radians).
+
+    ``[ae + m, cos(ae + m), sin(ae + m), as - m, cos(as - m), sin(as - m)]`` with ``m = ANGLE_MARGIN``.
+    :data:`NO_ANGLE_BOUNDS` makes the bounds never decide (every joint's angle from atan2).
+    """
+    e1 = float(ae) + ANGLE_MARGIN
+    s0 = float(as_) - ANGLE_MARGIN
+    return np.array([e1, math.cos(e1), math.sin(e1), s0, math.cos(s0), math.sin(s0)])
+
+
+NO_ANGLE_BOUNDS = np.array([math.inf, 1.0, 0.0, -math.inf, 1.0, 0.0])
+
+
+@njit(nogil=True, cache=True)
+def angle_bounds(alpha0: float, c: float, abnd: np.ndarray) -> tuple:
+    """Cosine bounds ``(b1, b0)`` that decide the angle friction of a joint without its angle.
 
     ``friction(alpha0 - alpha; as, ae)`` is 1 for ``alpha < alpha0 - ae`` and 0 for ``alpha > alpha0 - as``.
-    ``out[i, 0]`` is above ``cos(alpha0 - ae - 1e-10)`` and ``out[i, 1]`` below ``cos(alpha0 - as + 1e-10)``
-    (float32, rounded outward, with 1e-12 for the rounding of ``a . b / (|a| |b|)``), so
-    ``a . b > out[i, 0] |a| |b|`` means the friction is surely exactly 1 and ``a . b < out[i, 1] |a| |b|``
-    surely exactly 0: the 1e-10 rad margin is far above the error of the angle from ``atan2``. Where a bound
-    cannot hold (an angle beyond [0, pi]) it is 2 or -2.
+    With ``c = cot(alpha0)`` and ``sin(alpha0) = 1 / sqrt(1 + c^2)`` (``0 < alpha0 <= pi``),
+    ``b1 = cos(alpha0 - ae - m) + COS_MARGIN`` and ``b0 = cos(alpha0 - as + m) - COS_MARGIN`` (``abnd`` from
+    :func:`angle_bound_consts`), so ``a . b > b1 |a| |b|`` means the friction is surely exactly 1 and
+    ``a . b < b0 |a| |b|`` surely exactly 0: the ``m`` = 1e-10 rad margin is far above the error of the angle
+    from atan2. Where a bound cannot hold (a break point outside (0, pi), or ``alpha0`` outside (0, pi]) it is
+    2 or -2: the caller takes the angle.
     """
-    for i in range(a_orig.shape[0]):
-        t1 = a_orig[i] - ae - 1e-10
-        t0 = a_orig[i] - as_ + 1e-10
-        out[i, 0] = np.float32(math.cos(t1) + 1e-12 + 1e-7) if t1 > 0.0 else np.float32(2.0)
-        out[i, 1] = np.float32(math.cos(t0) - 1e-12 - 1e-7) if t0 < math.pi else np.float32(-2.0)
+    b1 = 2.0
+    b0 = -2.0
+    if alpha0 > 0.0 and alpha0 <= math.pi:
+        s0 = 1.0 / math.sqrt(1.0 + c * c)
+        if alpha0 > abnd[0]:
+            b1 = s0 * (c * abnd[1] + abnd[2]) + COS_MARGIN
+        if alpha0 - abnd[3] < math.pi:
+            b0 = s0 * (c * abnd[4] + abnd[5]) - COS_MARGIN
+    return b1, b0
 
 
 def spring_bounds(ds: float) -> tuple[float, float]:

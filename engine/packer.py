@@ -228,8 +228,10 @@ class Packer:
         self.list_builds = 0
         self._limit_key: tuple | None = None  # what the cached stop_limit was computed for
         self._limit = math.nan
-        self._alim = np.empty((n, 2), dtype=np.float32)  # cosine bounds of the angle friction (angle_limits)
-        self._alim_key: tuple | None = None  # (a_orig, as, ae) they were made for
+        self._cot = np.empty(n)  # cot(alpha0) of every joint (forces.joint_cot)
+        self._cot_of = None  # the a_orig array it was made from
+        self._abnd = forces.NO_ANGLE_BOUNDS
+        self._abnd_of: tuple | None = None  # (as, ae) the angle-bound constants are for
 
     def _check_buffers(self) -> None:
         """Re-allocate if the system was swapped for another size; keep ``x`` a C-contiguous float64 array."""
@@ -284,6 +286,9 @@ class Packer:
         ds, de = pk["spring_friction"]
         as_, ae = (math.radians(v) for v in pk["angle_friction_deg"])
         spr_lo, spr_hi = forces.spring_bounds(float(ds))
+        if self._abnd_of != (as_, ae):
+            self._abnd = forces.angle_bound_consts(as_, ae)
+            self._abnd_of = (as_, ae)
         seed = int(self.config.seed) & 0xFFFFFFFF
         red = self._red
         for _attempt in range(4):
@@ -299,10 +304,10 @@ class Packer:
                        self._centre)
             kern = forces.step_par if par else forces.step_ser
             vl = self._vl
-            if self._alim_key is None or self._alim_key[0] is not s.a_orig or self._alim_key[1:] != (as_, ae):
-                forces.angle_limits(s.a_orig, as_, ae, self._alim)
-                self._alim_key = (s.a_orig, as_, ae)
-            kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._alim, vl.rpos, vl.rcnt, vl.run_q,
+            if self._cot_of is not s.a_orig:
+                forces.joint_cot(s.a_orig, self._cot)
+                self._cot_of = s.a_orig
+            kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, self._abnd, vl.rpos, vl.rcnt, vl.run_q,
                  vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae),
                  spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot,
                  self._centre, self._x_build, self._x_new, self._part)

@@ -1,6 +1,6 @@
 """Exactness of the fused step's angle-friction shortcut (issue 6): the cosine bounds of
-``forces.angle_limits`` must give the same bits as taking every joint's angle from atan2. No timed
-assertions."""
+``forces.angle_bounds`` (from the per-ball ``cot(alpha0)`` table) must give the same bits as taking every
+joint's angle from atan2. No timed assertions."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _packer(seed: int = 3, jitter: float = 0.3) -> Packer:
     return Packer(system, cfg)
 
 
-def _run_kernel(pk: Packer, alim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _run_kernel(pk: Packer, abnd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One fused serial step of ``pk``'s configuration with the given angle bounds; returns (x_new, part)."""
     s = pk.system
     p = pk.config.packing
@@ -43,7 +43,9 @@ def _run_kernel(pk: Packer, alim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = forces.spring_bounds(float(ds))
     x_new = np.empty_like(s.x)
     part = np.zeros_like(pk._part)
-    forces.step_ser(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, alim, vl.rpos, vl.rcnt,
+    cot = np.empty(s.n_balls)
+    forces.joint_cot(s.a_orig, cot)
+    forces.step_ser(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, cot, abnd, vl.rpos, vl.rcnt,
                     vl.run_q, vl.run_m, s.box, float(p.softshell), 5, float(p.rho), float(ds), float(de),
                     float(as_), float(ae), lo, hi, float(p.max_step) * float(s.r.min()), 0.0, False, pk._rot,
                     pk._centre, pk._x_build, x_new, part)
@@ -57,16 +59,13 @@ def test_angle_bounds_give_the_bits_of_the_exact_angle(seed, jitter):
     pk = _packer(seed, jitter)
     p = pk.config.packing
     as_, ae = (math.radians(v) for v in p.angle_friction_deg)
-    alim = np.empty((pk.system.n_balls, 2), dtype=np.float32)
-    forces.angle_limits(pk.system.a_orig, as_, ae, alim)
-    never = np.empty_like(alim)
-    never[:, 0] = 2.0
-    never[:, 1] = -2.0
+    abnd = forces.angle_bound_consts(as_, ae)
     for _ in range(3):
-        xa, pa = _run_kernel(pk, alim)
-        xb, pb = _run_kernel(pk, never)
+        xa, pa = _run_kernel(pk, abnd)
+        xb, pb = _run_kernel(pk, forces.NO_ANGLE_BOUNDS)
         assert np.array_equal(xa, xb) and np.array_equal(pa, pb)
         pk.step(1)
+        assert np.array_equal(pk.system.x, xa)  # the packer's own step is that step
 
 
 def test_angle_bounds_are_conservative_near_the_friction_break_points():
@@ -75,10 +74,12 @@ def test_angle_bounds_are_conservative_near_the_friction_break_points():
     rng = np.random.default_rng(1)
     as_, ae = math.radians(0.1), math.radians(0.2)
     a0 = np.concatenate([rng.uniform(0.01, math.pi, 2000), [math.pi, math.pi - 1e-12, 1e-3, ae, as_]])
-    alim = np.empty((a0.size, 2), dtype=np.float32)
-    forces.angle_limits(a0, as_, ae, alim)
+    cot = np.empty(a0.size)
+    forces.joint_cot(a0, cot)
+    abnd = forces.angle_bound_consts(as_, ae)
     ones = zeros = 0
     for i, alpha0 in enumerate(a0):
+        b1, b0 = forces.angle_bounds(float(alpha0), float(cot[i]), abnd)
         for target in (alpha0 - ae, alpha0 - as_):
             for off in (-1e-3, -1e-5, -1e-6, -1e-8, -1e-9, -3e-10, 0.0, 3e-10, 1e-9, 1e-8, 1e-6, 1e-5, 1e-3):
                 alpha = min(max(target + off, 0.0), math.pi)
@@ -89,10 +90,35 @@ def test_angle_bounds_are_conservative_near_the_friction_break_points():
                 sab = math.sqrt(float(u @ u) * float(v @ v))
                 c = np.cross(u, v)
                 exact = _friction(alpha0 - math.atan2(math.sqrt(float(c @ c)), dot), as_, ae)
-                if dot > float(alim[i, 0]) * sab:
+                if dot > b1 * sab:
                     assert exact == 1.0
                     ones += 1
-                elif dot < float(alim[i, 1]) * sab:
+                elif dot < b0 * sab:
                     assert exact == 0.0
                     zeros += 1
     assert ones > 2000 and zeros > 2000  # the bounds do decide most joints a little away from the ramp
+
+
+@pytest.mark.parametrize("as_deg,ae_deg", [(0.1, 0.2), (0.0, 5.0), (10.0, 30.0)])
+def test_angle_bounds_are_the_cosines_of_the_break_points(as_deg, ae_deg):
+    """``b1`` and ``b0`` are ``cos(alpha0 - ae)`` and ``cos(alpha0 - as)`` (moved out by the margins) for
+    joints in (0, pi], computed here from the angles themselves; outside (0, pi], or where a break point
+    leaves (0, pi), they never decide."""
+    as_, ae = math.radians(as_deg), math.radians(ae_deg)
+    abnd = forces.angle_bound_consts(as_, ae)
+    a0 = np.concatenate([np.linspace(1e-3, math.pi, 997), [math.pi]])
+    cot = np.empty(a0.size)
+    forces.joint_cot(a0, cot)
+    np.testing.assert_array_equal(cot, np.cos(a0) / np.sin(a0))
+    for alpha0, c in zip(a0, cot):
+        b1, b0 = forces.angle_bounds(float(alpha0), float(c), abnd)
+        if alpha0 - ae > 1e-9:
+            assert b1 > math.cos(alpha0 - ae - 1e-10) and b1 == pytest.approx(math.cos(alpha0 - ae), abs=1e-9)
+        else:
+            assert b1 >= 2.0 or b1 > math.cos(alpha0 - ae - 1e-10)
+        if alpha0 - as_ < math.pi - 1e-9:
+            assert b0 < math.cos(alpha0 - as_ + 1e-10) and b0 == pytest.approx(math.cos(alpha0 - as_), abs=1e-9)
+    for alpha0 in (-0.5, 0.0, math.pi + 1e-9, 3.5, 6.0, math.nan):
+        c = math.cos(alpha0) / math.sin(alpha0) if math.sin(alpha0) != 0.0 else math.inf
+        assert forces.angle_bounds(alpha0, c, abnd) == (2.0, -2.0)
+    assert forces.angle_bounds(1.0, 1.0 / math.tan(1.0), forces.NO_ANGLE_BOUNDS) == (2.0, -2.0)

@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit, prange
 
 from engine.cellgrid import min_image, neighbour_cells
+from engine.prefetch import prefetch
 
 BLOCK = 4096
 
@@ -383,6 +384,8 @@ def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
 # cot(alpha0) from a per-ball table (``joint_cot``): a sine and a cosine less for most balls.
 
 RBLOCK = 256
+PREFETCH_AHEAD = 8  # balls: how far ahead the fused step asks for the partners' centres
+PREFETCH_MIN_BALLS = 100_000  # below, the centres stay in the caches and the hints only cost
 NPART = 10
 PAIR_BUF = np.uint64(512)  # pairs the fused step's scan keeps at a time (whole runs, each at most 255 pairs)
 RUN_BITS = np.uint64(9)
@@ -393,7 +396,7 @@ P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD = r
 @njit(nogil=True, cache=True)
 def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                 seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new,
-                part):
+                part, ahead):
     n = x.shape[0]
     lo = bk * RBLOCK
     hi = min(n, lo + RBLOCK)
@@ -418,6 +421,23 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
     cwy = 0.0
     cwz = 0.0
     for p in range(lo, hi):
+        if ahead > 0:
+            # hints only (large systems, see PREFETCH_MIN_BALLS): the runs of the ball 2 ``ahead`` places on,
+            # and for the ball ``ahead`` places on the first and last cache line of each run's centres and
+            # its first radius
+            p2 = min(p + 2 * ahead, n - 1)
+            k2 = np.int64(rpos[p2])
+            prefetch(run_q, k2)
+            prefetch(run_m, k2)
+            pd = min(p + ahead, n - 1)
+            kk = np.int64(rpos[pd])
+            ke = kk + np.int64(rcnt[pd])
+            while kk < ke:
+                qa = np.int64(run_q[kk])
+                prefetch(xf, 3 * qa)
+                prefetch(xf, 3 * (qa + np.int64(run_m[kk] & 0xFF)) - 1)
+                prefetch(r, qa)
+                kk += 1
         px, py, pz = x[p, 0], x[p, 1], x[p, 2]
         rp = r[p]
         if rp > rmax:
@@ -640,22 +660,24 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
 
 @njit(nogil=True, cache=True, parallel=True)
 def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
-             ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
+             ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
+             ahead):
     """The fused step (see above), blocks in parallel."""
     for bk in prange(part.shape[0]):
         _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part)
+                    x_new, part, ahead)
 
 
 @njit(nogil=True, cache=True)
 def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
-             ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part):
+             ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
+             ahead):
     """The fused step, blocks one after the other (the same bits as :func:`step_par`)."""
     for bk in range(part.shape[0]):
         _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part)
+                    x_new, part, ahead)
 
 
 @njit(nogil=True, cache=True)

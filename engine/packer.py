@@ -243,6 +243,11 @@ class Packer:
             s.x = np.ascontiguousarray(x, dtype=np.float64)
 
     @property
+    def _prefetch_ahead(self) -> int:
+        """How far ahead the fused step asks for partners' centres (0: no hints; systems that fit the caches)."""
+        return forces.PREFETCH_AHEAD if self._n >= forces.PREFETCH_MIN_BALLS else 0
+
+    @property
     def parallel(self) -> bool:
         """Whether the kernels run in parallel (large systems) or serially (no thread wake-ups)."""
         return self._n >= PARALLEL_MIN_BALLS
@@ -310,7 +315,7 @@ class Packer:
             kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, self._abnd, vl.rpos, vl.rcnt, vl.run_q,
                  vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae),
                  spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot,
-                 self._centre, self._x_build, self._x_new, self._part)
+                 self._centre, self._x_build, self._x_new, self._part, self._prefetch_ahead)
             momentum = 0.0  # a second attempt has no previous centres any more
             forces.reduce_parts(self._part, red)
             if red[forces.P_RMIN] != self._rmin or red[forces.P_RMAX] > self._rmax:

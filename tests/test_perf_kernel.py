@@ -32,8 +32,9 @@ def _packer(seed: int = 3, jitter: float = 0.3) -> Packer:
     return Packer(system, cfg)
 
 
-def _run_kernel(pk: Packer, abnd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One fused serial step of ``pk``'s configuration with the given angle bounds; returns (x_new, part)."""
+def _run_kernel(pk: Packer, abnd: np.ndarray, ahead: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """One fused serial step of ``pk``'s configuration with the given angle bounds and prefetch distance;
+    returns (x_new, part)."""
     s = pk.system
     p = pk.config.packing
     pk._ensure_list(p.softshell, p.related_path)
@@ -48,7 +49,7 @@ def _run_kernel(pk: Packer, abnd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     forces.step_ser(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, cot, abnd, vl.rpos, vl.rcnt,
                     vl.run_q, vl.run_m, s.box, float(p.softshell), 5, float(p.rho), float(ds), float(de),
                     float(as_), float(ae), lo, hi, float(p.max_step) * float(s.r.min()), 0.0, False, pk._rot,
-                    pk._centre, pk._x_build, x_new, part)
+                    pk._centre, pk._x_build, x_new, part, ahead)
     return x_new, part
 
 
@@ -64,6 +65,9 @@ def test_angle_bounds_give_the_bits_of_the_exact_angle(seed, jitter):
         xa, pa = _run_kernel(pk, abnd)
         xb, pb = _run_kernel(pk, forces.NO_ANGLE_BOUNDS)
         assert np.array_equal(xa, xb) and np.array_equal(pa, pb)
+        for ahead in (1, forces.PREFETCH_AHEAD, 10**6):  # prefetch hints (large systems) change nothing
+            xc, pc = _run_kernel(pk, abnd, ahead)
+            assert np.array_equal(xa, xc) and np.array_equal(pa, pc)
         pk.step(1)
         assert np.array_equal(pk.system.x, xa)  # the packer's own step is that step
 
@@ -122,3 +126,46 @@ def test_angle_bounds_are_the_cosines_of_the_break_points(as_deg, ae_deg):
         c = math.cos(alpha0) / math.sin(alpha0) if math.sin(alpha0) != 0.0 else math.inf
         assert forces.angle_bounds(alpha0, c, abnd) == (2.0, -2.0)
     assert forces.angle_bounds(1.0, 1.0 / math.tan(1.0), forces.NO_ANGLE_BOUNDS) == (2.0, -2.0)
+
+
+def test_the_packer_hints_large_systems_only_and_keeps_the_bits(monkeypatch):
+    """The packer asks for prefetch hints from ``PREFETCH_MIN_BALLS`` balls on; a packing with them (the
+    limit lowered) is bit for bit the packing without, across list rebuilds and in parallel."""
+    a = _packer(7, 0.3)
+    assert a._prefetch_ahead == 0  # a small system: no hints
+    a.step(25)
+    monkeypatch.setattr(forces, "PREFETCH_MIN_BALLS", 0)
+    monkeypatch.setattr("engine.packer.PARALLEL_MIN_BALLS", 0)
+    b = _packer(7, 0.3)
+    assert b._prefetch_ahead == forces.PREFETCH_AHEAD and b.parallel
+    b.step(25)
+    assert a.list_builds >= 3
+    assert a.system.x.tobytes() == b.system.x.tobytes()
+    ha, hb = a.history.to_arrays(), b.history.to_arrays()
+    assert ha.keys() == hb.keys() and all(np.array_equal(ha[k], hb[k], equal_nan=True) for k in ha)
+
+
+def test_prefetch_emits_a_hint_for_any_element_type():
+    """``engine.prefetch.prefetch`` compiles for float64, int32 and uint32 arrays in one kernel, emits a
+    prefetch instruction (not a no-op) and leaves the kernel's result as it was."""
+    from numba import njit
+
+    from engine.prefetch import prefetch
+
+    @njit
+    def summed(a, b, c):
+        s = 0.0
+        for i in range(a.shape[0]):
+            j = min(i + 8, a.shape[0] - 1)
+            prefetch(a, j)
+            prefetch(b, j)
+            prefetch(c, j)
+            s += a[i] + b[i] + c[i]
+        return s
+
+    a = np.arange(100.0)
+    b = np.arange(100, dtype=np.int32)
+    c = np.arange(100, dtype=np.uint32)
+    assert summed(a, b, c) == float(a.sum() + b.sum() + c.sum())
+    asm = summed.inspect_asm(summed.signatures[0]).lower()
+    assert "prefetch" in asm or "prfm" in asm

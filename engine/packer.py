@@ -26,7 +26,8 @@ Every per-ball result is a gather written only to the ball's own slot, and the
 repulsion visits the interacting partners in ascending index, so the bits do
 not depend on the thread count, on serial or parallel kernels, or on when the
 neighbour list was built (it is not part of the saved state). Systems below
-``PARALLEL_MIN_BALLS`` run serial kernels.
+``PARALLEL_MIN_BALLS`` run serial kernels; from ``forces.PREFETCH_MIN_BALLS``
+on, the fused kernel also gives cache prefetch hints (no effect on the bits).
 
 ``packing.momentum`` > 0 is an opt-in accelerated relaxation beyond the paper
 (heavy-ball momentum while the force does not oppose the last move); the stop

@@ -964,6 +964,69 @@ def _list_pass_ser(todo, chunks, box, dims, cell_start, order, xs, ns, offsets, 
                     check_k, ccap, base, lim, redo, run_q, run_m, rpos, rcnt, need, spill)
 
 
+@njit(nogil=True, cache=True)
+def _patch_scan(fast, x, box, dims, cell_start, order, offsets, fiber_id, related_path, reach, pq, ps):
+    """Pairs within reach of each fast ball (both orders) over the cells next to its centre; written to
+    ``pq``/``ps`` while they have room, counted always (see ``VerletList.patch_pairs``)."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    lx, ly, lz = box[0], box[1], box[2]
+    ib0, ib1, ib2 = 1.0 / lx, 1.0 / ly, 1.0 / lz
+    ih0, ih1, ih2 = nx / lx, ny / ly, nz / lz
+    room = pq.shape[0]
+    reach2 = reach * reach
+    m = 0
+    for t in range(fast.shape[0]):
+        p = fast[t]
+        px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+        f = fiber_id[p]
+        ex_lo = max(offsets[f], p - related_path)
+        ex_hi = min(offsets[f + 1] - 1, p + related_path)
+        # the cell of p now, binned as the build bins (_list_sort)
+        ja = min(max(int((px - math.floor(px * ib0) * lx) * ih0), 0), nx - 1)
+        jb = min(max(int((py - math.floor(py * ib1) * ly) * ih1), 0), ny - 1)
+        jc = min(max(int((pz - math.floor(pz * ib2) * lz) * ih2), 0), nz - 1)
+        for da in range(-1, 2):
+            if nx < 3 and da != 0:
+                continue
+            ca = (ja + da) % nx
+            for db in range(-1, 2):
+                if ny < 3 and db != 0:
+                    continue
+                cb = (jb + db) % ny
+                for dc in range(-1, 2):
+                    if nz < 3 and dc != 0:
+                        continue
+                    c = (ca * ny + cb) * nz + (jc + dc) % nz
+                    for k in range(cell_start[c], cell_start[c + 1]):
+                        q = np.int64(order[k])
+                        if q >= ex_lo and q <= ex_hi:
+                            continue  # p itself, or related
+                        ex = px - x[q, 0]
+                        ey = py - x[q, 1]
+                        ez = pz - x[q, 2]
+                        sx = lx * float(math.floor(ex * ib0 + 0.5))
+                        sy = ly * float(math.floor(ey * ib1 + 0.5))
+                        sz = lz * float(math.floor(ez * ib2 + 0.5))
+                        dx = ex - sx
+                        dy = ey - sy
+                        dz = ez - sz
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 < reach2 or d2 > 1e300:
+                            if m + 2 <= room:
+                                pq[m, 0] = p
+                                pq[m, 1] = q
+                                ps[m, 0] = sx
+                                ps[m, 1] = sy
+                                ps[m, 2] = sz
+                                pq[m + 1, 0] = q
+                                pq[m + 1, 1] = p
+                                ps[m + 1, 0] = -sx
+                                ps[m + 1, 1] = -sy
+                                ps[m + 1, 2] = -sz
+                            m += 2
+    return m
+
+
 class VerletList:
     """Run-length Verlet list of non-related pairs closer than ``rl`` (see the notes above).
 
@@ -988,6 +1051,9 @@ class VerletList:
         self.rcnt = np.zeros(0, dtype=np.uint16)
         self.run_q = np.zeros(0, dtype=np.int32)
         self.run_m = np.zeros(0, dtype=np.uint32)
+        self.order = np.zeros(0, dtype=np.int32)  # the build's cell grid, kept for patch_pairs
+        self.cell_start = np.zeros(1, dtype=np.int32)
+        self.dims = np.ones(3, dtype=np.int64)
         self.runs_per_ball = 3.5  # first guess of the room per chunk; then taken from the last build
         self.line_rpb = np.zeros(0, dtype=np.float32)  # runs per ball of each line of cells in the last build
         self.spilled = 0
@@ -998,6 +1064,8 @@ class VerletList:
     def clear(self) -> None:
         self.run_q = np.zeros(0, dtype=np.int32)
         self.run_m = np.zeros(0, dtype=np.uint32)
+        self.order = np.zeros(0, dtype=np.int32)
+        self.cell_start = np.zeros(1, dtype=np.int32)
         self.rl = 0.0
 
     def build(self, x: np.ndarray, box: np.ndarray, offsets: np.ndarray, fiber_id: np.ndarray,
@@ -1096,9 +1164,47 @@ class VerletList:
             self.runs_per_ball = self.n_runs / n
             lines = np.diff(chunks)
             self.line_rpb = np.repeat(need / np.maximum(balls_per_chunk, 1), lines).astype(np.float32)
+        self.order = order
+        self.cell_start = cell_start
+        self.dims = dims
         self.rl = float(rl)
         self.builds += 1
         return xmax
+
+    def patch_pairs(self, fast: np.ndarray, x: np.ndarray, box: np.ndarray, offsets: np.ndarray,
+                    fiber_id: np.ndarray, related_path: int, reach: float,
+                    block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every non-related pair closer than ``reach`` that has a ball in ``fast``, at centres ``x``.
+
+        Found on the grid of the last build: that holds every pair it must while no ball has moved more than
+        ``skin`` since the build (the caller checks). Returns ``(pblk, pq, ps)``: the pairs in both orders,
+        sorted by ball then partner, without repeats (``pq`` (M, 2)), the image shift of each (``ps`` (M, 3),
+        ``L k`` with k the nearest image, as the list's runs give it), and where each block of ``block`` balls
+        starts in them (``pblk``).
+        """
+        n = x.shape[0]
+        box = np.ascontiguousarray(box, dtype=np.float64)
+        fast = np.ascontiguousarray(fast, dtype=np.int64)
+        args = (fast, x, box, self.dims, self.cell_start, self.order, offsets, fiber_id, int(related_path),
+                float(reach))
+        room = 32 * fast.shape[0]  # a fast ball has a few partners within reach: one pass, mostly
+        pq = np.empty((room, 2), dtype=np.int64)
+        ps = np.empty((room, 3))
+        cnt = _patch_scan(*args, pq, ps)
+        if cnt > room:
+            pq = np.empty((cnt, 2), dtype=np.int64)
+            ps = np.empty((cnt, 3))
+            _patch_scan(*args, pq, ps)
+        pq = pq[:cnt]
+        ps = ps[:cnt]
+        if cnt:
+            key = pq[:, 0] * n + pq[:, 1]
+            key, first = np.unique(key, return_index=True)  # sorted by ball, then partner
+            pq = pq[first]
+            ps = ps[first]
+        nblk = (n + block - 1) // block
+        pblk = np.searchsorted(pq[:, 0], np.arange(nblk + 1, dtype=np.int64) * block).astype(np.int64)
+        return pblk, np.ascontiguousarray(pq), np.ascontiguousarray(ps)
 
     @property
     def nbytes(self) -> int:

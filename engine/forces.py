@@ -382,21 +382,52 @@ def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
 # exactly 0 or 1 away from its ramp: cosine bounds (``angle_bounds``, with margins far above the rounding)
 # decide that without the angle, so atan2 runs only near the ramp. Both the bounds and the pull take
 # cot(alpha0) from a per-ball table (``joint_cot``): a sine and a cosine less for most balls.
+#
+# The patch. When a few balls have moved more than half the skin since the list build, the packer keeps the
+# list and hands the kernel a patch instead: every pair within reach that has one of those fast balls
+# (``cellgrid.VerletList.patch_pairs``, sorted by ball, then partner, with the nearest image's shift). Each
+# ball's patch partners are summed in their place among its kept list pairs, ascending as ever; one that is
+# also a kept list pair is that very pair (an interacting pair has a single image) and counted once. The
+# kernel records the balls beyond ``half2`` (``fast``, per block, ``P_NFAST`` counts them) and fingerprints of
+# the centres it read and wrote (``hsh``): the packer compares them to see centres moved between steps.
+
+@njit(nogil=True, cache=True, inline="always")
+def _pair_push(dx: float, dy: float, dz: float, reach: float, p: int, q: int, seed: int) -> tuple:
+    """Repulsion on ball p from q (SPEC 3.1) for ``d = x_p - x_q`` (minimum image) and the reach ``s (r_p + r_q)``:
+    the push ``0.5 ov d / |d|`` (a hashed direction for coincident centres), the overlap and whether they
+    overlap. Zero beyond the reach."""
+    d2 = dx * dx + dy * dy + dz * dz
+    inside = d2 < reach * reach
+    d = math.sqrt(d2)
+    ov = reach - d if inside else 0.0
+    if d > 1e-12 * reach:
+        w = 0.5 * ov / d
+        return w * dx, w * dy, w * dz, ov, inside
+    if inside:
+        a_ = p if p < q else q
+        b_ = q if p < q else p
+        ux, uy, uz = _hash_dir(a_, b_, seed)
+        sg = 0.5 * ov if p < q else -0.5 * ov
+        return sg * ux, sg * uy, sg * uz, ov, inside
+    return 0.0, 0.0, 0.0, ov, inside
+
 
 RBLOCK = 256
 PREFETCH_AHEAD = 8  # balls: how far ahead the fused step asks for the partners' centres
 PREFETCH_MIN_BALLS = 100_000  # below, the centres stay in the caches and the hints only cost
-NPART = 10
+NPART = 11
+FASTCAP = 16  # fast balls (moved more than half the skin since the list build) recorded per block
 PAIR_BUF = np.uint64(512)  # pairs the fused step's scan keeps at a time (whole runs, each at most 255 pairs)
 RUN_BITS = np.uint64(9)
 RUN_BUF = np.uint64(512)  # runs per scan (1 << RUN_BITS)
-P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD = range(NPART)
+S21, S22, S42, S43 = np.uint64(21), np.uint64(22), np.uint64(42), np.uint64(43)  # the centres' fingerprint
+P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD, P_NFAST = range(NPART)
 
 
 @njit(nogil=True, cache=True)
 def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                 seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new,
-                part, ahead):
+                part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh):
     n = x.shape[0]
     lo = bk * RBLOCK
     hi = min(n, lo + RBLOCK)
@@ -420,6 +451,11 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
     cwx = 0.0
     cwy = 0.0
     cwz = 0.0
+    nfast = 0
+    hcur = np.uint64(0)
+    hnew = np.uint64(0)
+    pp = np.int64(pblk[bk])  # the patch: pairs with fast balls the list may miss, sorted by ball then partner
+    pbe = np.int64(pblk[bk + 1])
     for p in range(lo, hi):
         if ahead > 0:
             # hints only (large systems, see PREFETCH_MIN_BALLS): the runs of the ball 2 ``ahead`` places on,
@@ -453,6 +489,11 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
         fx = 0.0
         fy = 0.0
         fz = 0.0
+        while pp < pbe and pq[pp, 0] < p:
+            pp += 1
+        pe = pp
+        while pe < pbe and pq[pe, 0] == p:
+            pe += 1
         k = np.int64(rpos[p])
         kend = k + np.int64(rcnt[p])
         while k < kend:
@@ -485,31 +526,43 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
                 uq = h >> RUN_BITS
                 j = h & np.uint64(RUN_BUF - 1)
                 oi = uq * np.uint64(3)
-                dx = (px - xf[oi]) - hsx[j]
-                dy = (py - xf[oi + np.uint64(1)]) - hsy[j]
-                dz = (pz - xf[oi + np.uint64(2)]) - hsz[j]
-                d2 = dx * dx + dy * dy + dz * dz
-                reach = softshell * (rp + r[uq])
-                inside = d2 < reach * reach
-                d = math.sqrt(d2)
-                ov = reach - d if inside else 0.0
+                q = np.int64(uq)
+                # patch partners before this one, in ascending order (one equal to it is this very pair: an
+                # interacting pair has one image)
+                while pp < pe and pq[pp, 1] <= q:
+                    if pq[pp, 1] < q:
+                        qp = pq[pp, 1]
+                        gx, gy, gz, ov, inside = _pair_push(
+                            (px - xf[3 * qp]) - ps[pp, 0], (py - xf[3 * qp + 1]) - ps[pp, 1],
+                            (pz - xf[3 * qp + 2]) - ps[pp, 2], softshell * (rp + r[qp]), p, qp, seed)
+                        if ov > omax_b:
+                            omax_b = ov
+                        cnt_b += np.int64(inside & (qp > p))
+                        fx += gx
+                        fy += gy
+                        fz += gz
+                    pp += 1
+                gx, gy, gz, ov, inside = _pair_push(
+                    (px - xf[oi]) - hsx[j], (py - xf[oi + np.uint64(1)]) - hsy[j],
+                    (pz - xf[oi + np.uint64(2)]) - hsz[j], softshell * (rp + r[uq]), p, q, seed)
                 if ov > omax_b:
                     omax_b = ov
-                q = np.int64(uq)
                 cnt_b += np.int64(inside & (q > p))
-                if d > 1e-12 * reach:
-                    w = 0.5 * ov / d
-                    fx += w * dx
-                    fy += w * dy
-                    fz += w * dz
-                elif inside:
-                    a_ = p if p < q else q
-                    b_ = q if p < q else p
-                    ux, uy, uz = _hash_dir(a_, b_, seed)
-                    sg = 0.5 * ov if p < q else -0.5 * ov
-                    fx += sg * ux
-                    fy += sg * uy
-                    fz += sg * uz
+                fx += gx
+                fy += gy
+                fz += gz
+        while pp < pe:  # patch partners after the last listed one
+            qp = pq[pp, 1]
+            gx, gy, gz, ov, inside = _pair_push(
+                (px - xf[3 * qp]) - ps[pp, 0], (py - xf[3 * qp + 1]) - ps[pp, 1], (pz - xf[3 * qp + 2]) - ps[pp, 2],
+                softshell * (rp + r[qp]), p, qp, seed)
+            if ov > omax_b:
+                omax_b = ov
+            cnt_b += np.int64(inside & (qp > p))
+            fx += gx
+            fy += gy
+            fz += gz
+            pp += 1
         # ---- spring recover force (SPEC 3.3). Edge (p-1, p) gives ball p exactly minus what it gave ball
         # p-1 (the same arithmetic with the difference negated), so it is carried over from the last ball.
         f = fiber_id[p]
@@ -646,6 +699,19 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
         e = (nx_ - bx) * (nx_ - bx) + (ny_ - by) * (ny_ - by) + (nz_ - bz) * (nz_ - bz)
         if e > dnew:
             dnew = e
+        if e > half2:  # a fast ball: the next step's patch covers its pairs
+            if nfast < FASTCAP:
+                fast[bk, nfast] = p
+            nfast += 1
+        # fingerprints of the centres this step read and wrote (changes between steps are seen by them)
+        o3 = 3 * p
+        wp = np.uint64(2 * p + 1)
+        b1 = xbits[o3 + 1]
+        b2 = xbits[o3 + 2]
+        hcur += (xbits[o3] ^ ((b1 << S21) | (b1 >> S43)) ^ ((b2 << S42) | (b2 >> S22))) * wp
+        b1 = xnbits[o3 + 1]
+        b2 = xnbits[o3 + 2]
+        hnew += (xnbits[o3] ^ ((b1 << S21) | (b1 >> S43)) ^ ((b2 << S42) | (b2 >> S22))) * wp
     part[bk, P_REP] = rep_s
     part[bk, P_REC] = rec_s
     part[bk, P_TOT] = tot_s
@@ -656,28 +722,31 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
     part[bk, P_RMAX] = rmax
     part[bk, P_RMIN] = rmin
     part[bk, P_BAD] = bad
+    part[bk, P_NFAST] = nfast
+    hsh[bk, 0] = hcur
+    hsh[bk, 1] = hnew
 
 
 @njit(nogil=True, cache=True, parallel=True)
 def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
-             ahead):
+             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh):
     """The fused step (see above), blocks in parallel."""
     for bk in prange(part.shape[0]):
         _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part, ahead)
+                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh)
 
 
 @njit(nogil=True, cache=True)
 def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
-             ahead):
+             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh):
     """The fused step, blocks one after the other (the same bits as :func:`step_par`)."""
     for bk in range(part.shape[0]):
         _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part, ahead)
+                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh)
 
 
 @njit(nogil=True, cache=True)
@@ -764,6 +833,8 @@ def reduce_parts(part, out):
             out[P_RMAX] = part[bk, P_RMAX]
         if part[bk, P_BAD] > out[P_BAD]:
             out[P_BAD] = part[bk, P_BAD]
+        if part[bk, P_NFAST] > out[P_NFAST]:
+            out[P_NFAST] = part[bk, P_NFAST]  # the most fast balls of one block
         if part[bk, P_RMIN] < out[P_RMIN]:
             out[P_RMIN] = part[bk, P_RMIN]
 

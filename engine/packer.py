@@ -2,10 +2,13 @@
 
 Step order (each call of :meth:`Packer.step` runs it ``n`` times):
 
-1. keep the Verlet neighbour list (``engine.cellgrid.VerletList``) valid: it is
-   rebuilt when a ball has moved half the skin since the last build (or the
-   radii, softshell or related_path changed); it lists, per ball, the runs of
-   non-related balls within ``2 s r_max + skin``;
+1. keep the Verlet neighbour list (``engine.cellgrid.VerletList``) valid: it
+   lists, per ball, the runs of non-related balls within ``2 s r_max + skin``.
+   Once a ball has moved half the skin since the build, the few balls beyond
+   it get a patch (their pairs within reach, searched on the build's grid) for
+   the next step; the list is rebuilt when a ball has moved the whole skin, a
+   block has more than ``forces.FASTCAP`` fast balls, the centres were moved
+   between steps, or the radii, softshell or related_path changed;
 2. (opt-in) the orientation rotation of each fiber (``engine.collective``);
 3. one fused kernel per block of balls (``engine.forces.step_par``/``step_ser``):
    repulsion over the list (partners in ascending index), spring and angle
@@ -145,6 +148,8 @@ PARALLEL_MIN_BALLS = 1500
 # Verlet skin as a fraction of the interaction distance 2 s r_max (the list is rebuilt when a ball has moved
 # half the skin; it never changes a result, only the speed).
 SKIN_FRACTION = 0.3
+# keep the list past half the skin with a patch for the few balls beyond it (see Packer._next_patch)
+PATCH_FAST_BALLS = True
 
 
 class Packer:
@@ -229,6 +234,14 @@ class Packer:
         self.list_builds = 0
         self._limit_key: tuple | None = None  # what the cached stop_limit was computed for
         self._limit = math.nan
+        nblk = self._part.shape[0]
+        self._fast = np.zeros((nblk, forces.FASTCAP), dtype=np.int64)  # fast balls of the last step, per block
+        self._hash = np.zeros((nblk, 2), dtype=np.uint64)  # per block: fingerprints of the centres read, written
+        self._hash_next: np.ndarray | None = None  # the written ones of the last step: what the next must read
+        self._no_patch = (np.zeros(nblk + 1, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
+        self._patch = self._no_patch  # pairs of fast balls the list may miss (VerletList.patch_pairs)
+        self._full_skin2 = -1.0
+        self.patched_steps = 0
         self._cot = np.empty(n)  # cot(alpha0) of every joint (forces.joint_cot)
         self._cot_of = None  # the a_orig array it was made from
         self._abnd = forces.NO_ANGLE_BOUNDS
@@ -273,6 +286,11 @@ class Packer:
         # margin: the list scan (1e-6 box) and the float32 build positions (2^-24 |x| per component)
         h = 0.5 * skin - 1e-6 * float(s.box.max()) - 4.0 * 2.0**-24 * (xmax + 1.0)
         self._half_skin2 = h * h if h > 0.0 else -1.0
+        # a patch (pairs of the balls beyond half the skin) keeps the list valid while no ball has moved more
+        # than the skin: the grid search of VerletList.patch_pairs then still finds every partner
+        h = skin - 4e-6 * float(s.box.max()) - 8.0 * 2.0**-24 * (xmax + 1.0)
+        self._full_skin2 = h * h if PATCH_FAST_BALLS and h > 0.0 and self._half_skin2 > 0.0 else -1.0
+        self._patch = self._no_patch
         self._vl_key = key
         self._vl_stale = False
         self._vl_fresh = True  # built on exactly the current centres
@@ -313,10 +331,15 @@ class Packer:
             if self._cot_of is not s.a_orig:
                 forces.joint_cot(s.a_orig, self._cot)
                 self._cot_of = s.a_orig
+            gain = float(pk.get("translation_gain", 0.0))
+            patching = gain <= 0.0 and self._full_skin2 > 0.0  # the collective translation moves x_new later
+            pblk, pq, ps = self._patch
             kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, self._abnd, vl.rpos, vl.rcnt, vl.run_q,
                  vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae),
                  spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot,
-                 self._centre, self._x_build, self._x_new, self._part, self._prefetch_ahead)
+                 self._centre, self._x_build, self._x_new, self._part, self._prefetch_ahead,
+                 self._half_skin2 if patching else math.inf, self._fast, pblk, pq, ps,
+                 s.x.reshape(-1).view(np.uint64), self._x_new.reshape(-1).view(np.uint64), self._hash)
             momentum = 0.0  # a second attempt has no previous centres any more
             forces.reduce_parts(self._part, red)
             if red[forces.P_RMIN] != self._rmin or red[forces.P_RMAX] > self._rmax:
@@ -324,20 +347,51 @@ class Packer:
                 self._rmin = self._rmax = None
                 self._vl_stale = True
                 continue
-            if not self._vl_fresh and red[forces.P_DCUR] > self._half_skin2:
-                # centres moved behind the packer's back: the list may miss pairs
-                self._vl_stale = True
-                continue
-            gain = float(pk.get("translation_gain", 0.0))
+            if not self._vl_fresh:
+                if self._patch is not self._no_patch:
+                    # list + patch hold for exactly the centres the last step wrote
+                    moved = self._hash_next is None or not np.array_equal(self._hash[:, 0], self._hash_next)
+                else:
+                    moved = red[forces.P_DCUR] > self._half_skin2  # the list alone holds within half the skin
+                if moved:
+                    # centres moved behind the packer's back: the list may miss pairs
+                    self._vl_stale = True
+                    continue
             if gain > 0.0:
                 # opt-in collective translation (SPEC 3.7): the rigid part of each fiber's move, amplified
                 move = collective.fiber_translation if par else collective.fiber_translation_ser
                 move(s.x, self._x_new, s.offsets, gain, self._x_build, self._dnew_f)
                 red[forces.P_DNEW] = forces.det_max(self._dnew_f) if self._dnew_f.size else 0.0
-            self._vl_stale = red[forces.P_DNEW] > self._half_skin2
+            self._next_patch(red, patching, softshell, related_path)
             self._vl_fresh = False  # the caller moves the centres to x_new
             return red
         raise RuntimeError("packing step: the neighbour list could not be made valid")
+
+    def _next_patch(self, red: np.ndarray, patching: bool, softshell: float, related_path: int) -> None:
+        """Whether the list still holds for the centres just computed (``x_new``), with which patch.
+
+        No ball beyond half the skin: the list alone. Else, while no ball has moved more than the skin and no block
+        has more than ``forces.FASTCAP`` fast balls, the pairs of the fast balls are searched on the build's grid
+        (``VerletList.patch_pairs``) and the next step merges them with the list. Else the list is rebuilt.
+        """
+        self._patch = self._no_patch
+        self._hash_next = None
+        dnew = float(red[forces.P_DNEW])
+        if dnew <= self._half_skin2:
+            self._vl_stale = False
+            return
+        if not patching or dnew > self._full_skin2 or red[forces.P_NFAST] > forces.FASTCAP:
+            self._vl_stale = True
+            return
+        s = self.system
+        counts = self._part[:, forces.P_NFAST].astype(np.int64)
+        fast = self._fast[np.arange(forces.FASTCAP)[None, :] < counts[:, None]]  # ascending
+        # every pair the kernel may keep: the reach of the largest radii covers any radius change within them
+        self._patch = self._vl.patch_pairs(fast, self._x_new, s.box, s.offsets, s.fiber_id, related_path,
+                                           2.0 * float(softshell) * self._rmax, forces.RBLOCK)
+        self._hash_next = self._hash[:, 1].copy()
+        self._vl_stale = False
+        self.patched_steps += 1
 
     def _overlaps(self, softshell: float, per_ball: bool = False) -> tuple[float, int, np.ndarray | None]:
         """Largest overlap, overlapping-pair count and (optionally) the largest overlap of every ball."""
@@ -345,6 +399,8 @@ class Packer:
         related_path = int(self.config._data["packing"]["related_path"])
         ov = np.zeros(s.n_balls) if per_ball else self._no_ov
         red = self._red
+        if self._patch is not self._no_patch:
+            self._vl_stale = True  # the overlap kernel reads the list alone
         for _attempt in range(4):
             self._ensure_list(softshell, related_path)
             kern = forces.overlaps_par if self.parallel else forces.overlaps_ser

@@ -340,3 +340,135 @@ def test_momentum_mode_is_off_by_default_and_resumes_exactly(tmp_path):
     paper = Packer(random_walk(_table1_small(every=0)), _table1_small(every=0))
     paper.step(150)
     assert paper.system.x.tobytes() != one.system.x.tobytes()
+
+
+# ------------------------------------------------------------------------- the patch of fast balls
+def _until_patched(pk: Packer, limit: int = 200) -> None:
+    """Step until the list is kept past half the skin by a patch (some balls beyond it, none beyond the skin)."""
+    for _ in range(limit):
+        pk.step(1)
+        if pk._patch is not pk._no_patch and pk._patch[1].shape[0] > 0:
+            return
+    raise AssertionError("no patched step: the test needs one")
+
+
+@pytest.mark.parametrize("limit", [10**12, 0])
+def test_the_patch_keeps_the_bits_and_saves_list_builds(monkeypatch, limit):
+    """Packing with the patch of fast balls equals packing that rebuilds the list at half the skin, bit for
+    bit (positions and every logged figure), serial and parallel, with fewer list builds; over a stretch in
+    which the patch holds an overlapping pair the list does not."""
+    monkeypatch.setattr(packer_mod, "PARALLEL_MIN_BALLS", limit)
+    cfg = bench_like(4000, seed=8)
+    system = random_walk(cfg)
+    patched = Packer(system.copy(), cfg)
+    _until_patch_beyond_list(patched)
+    patched.step(5)
+    monkeypatch.setattr(packer_mod, "PATCH_FAST_BALLS", False)
+    plain = Packer(system.copy(), cfg)
+    plain.step(patched.step_count)
+    assert plain.patched_steps == 0 and patched.patched_steps >= 5
+    assert patched.list_builds < plain.list_builds
+    assert digest(patched) == digest(plain)
+    assert np.array_equal(patched.history.overlap_pairs, plain.history.overlap_pairs)
+
+
+def test_patch_pairs_are_every_pair_of_a_fast_ball_within_reach():
+    """``VerletList.patch_pairs`` against all pairs by brute force: every non-related pair closer than the reach
+    with a ball of the given set, in both orders, sorted, no repeats, each with the nearest image's shift."""
+    cfg = bench_like(3000, seed=5)
+    pk = Packer(random_walk(cfg), cfg)
+    pk.step(3)
+    s = pk.system
+    rng = np.random.default_rng(0)
+    x = s.x + rng.normal(scale=0.2, size=s.x.shape)  # moved since the build, less than the skin
+    fast = np.sort(rng.choice(s.n_balls, 40, replace=False)).astype(np.int64)
+    reach = 2.0
+    pblk, pq, ps = pk._vl.patch_pairs(fast, x, s.box, s.offsets, s.fiber_id, 5, reach, 256)
+    pairs = brute_force_pairs(x, s.box, reach)
+    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
+    want = sorted(zip(i[keep].tolist(), j[keep].tolist()))
+    assert len(want) > 40
+    assert [tuple(v) for v in pq.tolist()] == want
+    e = x[pq[:, 0]] - x[pq[:, 1]]
+    np.testing.assert_array_equal(ps, s.box * np.floor(e / s.box + 0.5))
+    assert np.all(np.sqrt(((e - ps) ** 2).sum(1)) < reach)
+    assert pblk[0] == 0 and pblk[-1] == pq.shape[0] and np.all(np.diff(pblk) >= 0)
+    for b in range(pblk.shape[0] - 1):
+        assert np.all((pq[pblk[b]:pblk[b + 1], 0] // 256) == b)
+
+
+def _fast_balls(pk: Packer) -> np.ndarray:
+    s = pk.system
+    moved = ((s.x - pk._x_build.astype(np.float64)) ** 2).sum(1)
+    return np.nonzero(moved > pk._half_skin2)[0]
+
+
+def _listed(vl: VerletList, p: int, q: int) -> bool:
+    for k in range(int(vl.rpos[p]), int(vl.rpos[p]) + int(vl.rcnt[p])):
+        q0 = int(vl.run_q[k])
+        if q0 <= q < q0 + (int(vl.run_m[k]) & 0xFF):
+            return True
+    return False
+
+
+def _until_patch_beyond_list(pk: Packer, limit: int = 300) -> tuple[int, int]:
+    """Step until the patch holds an overlapping pair that the list does not; returns it."""
+    s = pk.system
+    for _ in range(limit):
+        pk.step(1)
+        for p, q in pk._patch[1].tolist():
+            d = s.x[p] - s.x[q]
+            d -= s.box * np.floor(d / s.box + 0.5)
+            if np.linalg.norm(d) < s.r[p] + s.r[q] and not _listed(pk._vl, p, q):
+                return p, q
+    raise AssertionError("no patch pair beyond the list: the test needs one")
+
+
+def test_moves_between_patched_steps_are_seen():
+    """While a patch is in use, moving a ball in place by less than half the skin, into contact with a fast ball
+    it is listed with neither in the list nor in the patch, gives the step of a fresh packer on the moved
+    centres (the move is seen, and the list rebuilt)."""
+    cfg = bench_like(4000, seed=3)
+    a = Packer(random_walk(cfg), cfg)
+    s = a.system
+    for _ in range(300):
+        _until_patched(a)
+        patched = {tuple(v) for v in a._patch[1].tolist()}
+        found = None
+        for p in _fast_balls(a).tolist():
+            d = s.x[p] - s.x
+            d -= s.box * np.floor(d / s.box + 0.5)
+            dist = np.sqrt((d * d).sum(1))
+            related = (s.fiber_id == s.fiber_id[p]) & (np.abs(np.arange(s.n_balls) - p) <= 5)
+            for q in np.nonzero((dist > 2.0) & (dist < 2.25) & ~related)[0].tolist():
+                if (p, q) not in patched and not _listed(a._vl, p, q):
+                    found = (p, q, d[q], dist[q])
+                    break
+            if found:
+                break
+        if found:
+            break
+    assert found, "no ball next to a fast one outside list and patch: the test needs one"
+    p, q, dq, dist = found
+    s.x[q] += dq / dist * (dist - 1.8)  # less than half the skin (0.3), into contact with p
+    b = Packer(s.copy(), cfg, step=a.step_count)
+    a.step(3)
+    b.step(3)
+    assert a.system.x.tobytes() == b.system.x.tobytes()
+
+
+def test_overlaps_while_patched_match_brute_force():
+    """``overlap_now`` while a patch holds an overlapping pair the list lacks: it sees that pair too."""
+    cfg = bench_like(4000, seed=8)
+    pk = Packer(random_walk(cfg), cfg)
+    _until_patch_beyond_list(pk)
+    s = pk.system
+    pairs = brute_force_pairs(s.x, s.box, 2 * s.r.max())
+    i, j = pairs[:, 0], pairs[:, 1]
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5))
+    d = s.x[i[keep]] - s.x[j[keep]]
+    d -= s.box * np.floor(d / s.box + 0.5)
+    ov = s.r[i[keep]] + s.r[j[keep]] - np.sqrt((d * d).sum(1))
+    mo, cnt = pk.overlap_now()
+    assert cnt == int((ov > 0).sum()) and mo == pytest.approx(ov.max(), rel=1e-12)

@@ -150,6 +150,7 @@ PARALLEL_MIN_BALLS = 1500
 SKIN_FRACTION = 0.3
 # keep the list past half the skin with a patch for the few balls beyond it (see Packer._next_patch)
 PATCH_FAST_BALLS = True
+PATCH_MAX_FRACTION = 0.005  # of the balls: with more fast balls than this (and 16), the list is rebuilt
 
 
 class Packer:
@@ -385,6 +386,9 @@ class Packer:
             return
         s = self.system
         counts = self._part[:, forces.P_NFAST].astype(np.int64)
+        if int(counts.sum()) > PATCH_MAX_FRACTION * s.n_balls + 16:
+            self._vl_stale = True  # many fast balls: their search, step after step, costs more than a build
+            return
         fast = self._fast[np.arange(forces.FASTCAP)[None, :] < counts[:, None]]  # ascending
         # every pair the kernel may keep: the reach of the largest radii covers any radius change within them
         self._patch = self._vl.patch_pairs(fast, self._x_new, s.box, s.offsets, s.fiber_id, related_path,

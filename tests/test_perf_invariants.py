@@ -343,6 +343,12 @@ def test_momentum_mode_is_off_by_default_and_resumes_exactly(tmp_path):
 
 
 # ------------------------------------------------------------------------- the patch of fast balls
+@pytest.fixture
+def patch_always(monkeypatch):
+    """Patch however many balls are fast (the packer rebuilds beyond 0.5 %, which small systems reach soon)."""
+    monkeypatch.setattr(packer_mod, "PATCH_MAX_FRACTION", 1.0)
+
+
 def _until_patched(pk: Packer, limit: int = 200) -> None:
     """Step until the list is kept past half the skin by a patch (some balls beyond it, none beyond the skin)."""
     for _ in range(limit):
@@ -353,7 +359,7 @@ def _until_patched(pk: Packer, limit: int = 200) -> None:
 
 
 @pytest.mark.parametrize("limit", [10**12, 0])
-def test_the_patch_keeps_the_bits_and_saves_list_builds(monkeypatch, limit):
+def test_the_patch_keeps_the_bits_and_saves_list_builds(monkeypatch, limit, patch_always):
     """Packing with the patch of fast balls equals packing that rebuilds the list at half the skin, bit for
     bit (positions and every logged figure), serial and parallel, with fewer list builds; over a stretch in
     which the patch holds an overlapping pair the list does not."""
@@ -425,7 +431,7 @@ def _until_patch_beyond_list(pk: Packer, limit: int = 300) -> tuple[int, int]:
     raise AssertionError("no patch pair beyond the list: the test needs one")
 
 
-def test_moves_between_patched_steps_are_seen():
+def test_moves_between_patched_steps_are_seen(patch_always):
     """While a patch is in use, moving a ball in place by less than half the skin, into contact with a fast ball
     it is listed with neither in the list nor in the patch, gives the step of a fresh packer on the moved
     centres (the move is seen, and the list rebuilt)."""
@@ -458,7 +464,7 @@ def test_moves_between_patched_steps_are_seen():
     assert a.system.x.tobytes() == b.system.x.tobytes()
 
 
-def test_overlaps_while_patched_match_brute_force():
+def test_overlaps_while_patched_match_brute_force(patch_always):
     """``overlap_now`` while a patch holds an overlapping pair the list lacks: it sees that pair too."""
     cfg = bench_like(4000, seed=8)
     pk = Packer(random_walk(cfg), cfg)
@@ -472,3 +478,19 @@ def test_overlaps_while_patched_match_brute_force():
     ov = s.r[i[keep]] + s.r[j[keep]] - np.sqrt((d * d).sum(1))
     mo, cnt = pk.overlap_now()
     assert cnt == int((ov > 0).sum()) and mo == pytest.approx(ov.max(), rel=1e-12)
+
+
+def test_many_fast_balls_rebuild_the_list_instead():
+    """A patch is made only for at most ``PATCH_MAX_FRACTION`` of the balls (and 16); with more fast balls the
+    list is rebuilt."""
+    cfg = bench_like(4000, seed=8)
+    pk = Packer(random_walk(cfg), cfg)
+    limit = packer_mod.PATCH_MAX_FRACTION * pk.system.n_balls + 16
+    seen_many = False
+    for _ in range(80):
+        pk.step(1)
+        fast = len(_fast_balls(pk))
+        if pk._patch is not pk._no_patch:
+            assert fast <= limit
+        seen_many |= fast > limit
+    assert seen_many and pk.patched_steps > 0  # both cases came up

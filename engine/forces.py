@@ -412,6 +412,30 @@ def _pair_push(dx: float, dy: float, dz: float, reach: float, p: int, q: int, se
     return 0.0, 0.0, 0.0, ov, inside
 
 
+NO_BALL = np.int64(2**62)  # beyond every ball index
+
+
+@njit(nogil=True, cache=True, inline="always")
+def _patch_upto(qlim, pp, pe, pq, ps, xf, r, px, py, pz, rp, p, softshell, seed, fx, fy, fz, omax_b, cnt_b):
+    """Add ball p's patch pairs ``pp:pe`` with partners below ``qlim`` to its sums, in order; skip one equal to
+    ``qlim`` (the list pair there is that very pair: an interacting pair has one image). Inlined into the fused
+    step, so the sums run exactly as if written there."""
+    while pp < pe and pq[pp, 1] <= qlim:
+        qp = pq[pp, 1]
+        if qp < qlim:
+            gx, gy, gz, ov, inside = _pair_push(
+                (px - xf[3 * qp]) - ps[pp, 0], (py - xf[3 * qp + 1]) - ps[pp, 1], (pz - xf[3 * qp + 2]) - ps[pp, 2],
+                softshell * (rp + r[qp]), p, qp, seed)
+            if ov > omax_b:
+                omax_b = ov
+            cnt_b += np.int64(inside & (qp > p))
+            fx += gx
+            fy += gy
+            fz += gz
+        pp += 1
+    return pp, fx, fy, fz, omax_b, cnt_b
+
+
 RBLOCK = 256
 PREFETCH_AHEAD = 8  # balls: how far ahead the fused step asks for the partners' centres
 PREFETCH_MIN_BALLS = 100_000  # below, the centres stay in the caches and the hints only cost
@@ -527,21 +551,9 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
                 j = h & np.uint64(RUN_BUF - 1)
                 oi = uq * np.uint64(3)
                 q = np.int64(uq)
-                # patch partners before this one, in ascending order (one equal to it is this very pair: an
-                # interacting pair has one image)
-                while pp < pe and pq[pp, 1] <= q:
-                    if pq[pp, 1] < q:
-                        qp = pq[pp, 1]
-                        gx, gy, gz, ov, inside = _pair_push(
-                            (px - xf[3 * qp]) - ps[pp, 0], (py - xf[3 * qp + 1]) - ps[pp, 1],
-                            (pz - xf[3 * qp + 2]) - ps[pp, 2], softshell * (rp + r[qp]), p, qp, seed)
-                        if ov > omax_b:
-                            omax_b = ov
-                        cnt_b += np.int64(inside & (qp > p))
-                        fx += gx
-                        fy += gy
-                        fz += gz
-                    pp += 1
+                if pp < pe:  # patch partners before this one, in ascending order
+                    pp, fx, fy, fz, omax_b, cnt_b = _patch_upto(q, pp, pe, pq, ps, xf, r, px, py, pz, rp, p,
+                                                                softshell, seed, fx, fy, fz, omax_b, cnt_b)
                 gx, gy, gz, ov, inside = _pair_push(
                     (px - xf[oi]) - hsx[j], (py - xf[oi + np.uint64(1)]) - hsy[j],
                     (pz - xf[oi + np.uint64(2)]) - hsz[j], softshell * (rp + r[uq]), p, q, seed)
@@ -551,18 +563,9 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
                 fx += gx
                 fy += gy
                 fz += gz
-        while pp < pe:  # patch partners after the last listed one
-            qp = pq[pp, 1]
-            gx, gy, gz, ov, inside = _pair_push(
-                (px - xf[3 * qp]) - ps[pp, 0], (py - xf[3 * qp + 1]) - ps[pp, 1], (pz - xf[3 * qp + 2]) - ps[pp, 2],
-                softshell * (rp + r[qp]), p, qp, seed)
-            if ov > omax_b:
-                omax_b = ov
-            cnt_b += np.int64(inside & (qp > p))
-            fx += gx
-            fy += gy
-            fz += gz
-            pp += 1
+        if pp < pe:  # patch partners after the last listed one
+            pp, fx, fy, fz, omax_b, cnt_b = _patch_upto(NO_BALL, pp, pe, pq, ps, xf, r, px, py, pz, rp, p, softshell,
+                                                        seed, fx, fy, fz, omax_b, cnt_b)
         # ---- spring recover force (SPEC 3.3). Edge (p-1, p) gives ball p exactly minus what it gave ball
         # p-1 (the same arithmetic with the difference negated), so it is carried over from the last ball.
         f = fiber_id[p]

@@ -6,9 +6,10 @@ Step order (each call of :meth:`Packer.step` runs it ``n`` times):
    lists, per ball, the runs of non-related balls within ``2 s r_max + skin``.
    Once a ball has moved half the skin since the build, the few balls beyond
    it get a patch (their pairs within reach, searched on the build's grid) for
-   the next step; the list is rebuilt when a ball has moved the whole skin, a
-   block has more than ``forces.FASTCAP`` fast balls, the centres were moved
-   between steps, or the radii, softshell or related_path changed;
+   the next step; the list is rebuilt when a ball has moved the whole skin,
+   more than ``PATCH_MAX_FRACTION`` of the balls (plus 16) or more than
+   ``forces.FASTCAP`` in one block are fast, the centres were moved between
+   steps, or the radii, softshell or related_path changed;
 2. (opt-in) the orientation rotation of each fiber (``engine.collective``);
 3. one fused kernel per block of balls (``engine.forces.step_par``/``step_ser``):
    repulsion over the list (partners in ascending index), spring and angle
@@ -371,9 +372,10 @@ class Packer:
     def _next_patch(self, red: np.ndarray, patching: bool, softshell: float, related_path: int) -> None:
         """Whether the list still holds for the centres just computed (``x_new``), with which patch.
 
-        No ball beyond half the skin: the list alone. Else, while no ball has moved more than the skin and no block
-        has more than ``forces.FASTCAP`` fast balls, the pairs of the fast balls are searched on the build's grid
-        (``VerletList.patch_pairs``) and the next step merges them with the list. Else the list is rebuilt.
+        No ball beyond half the skin: the list alone. Else, while no ball has moved more than the skin and the fast
+        balls are few (``PATCH_MAX_FRACTION``, ``forces.FASTCAP`` a block), the pairs of the fast balls are searched
+        on the build's grid (``VerletList.patch_pairs``) and the next step merges them with the list. Else the list
+        is rebuilt.
         """
         self._patch = self._no_patch
         self._hash_next = None

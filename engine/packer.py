@@ -289,8 +289,11 @@ class Packer:
         h = 0.5 * skin - 1e-6 * float(s.box.max()) - 4.0 * 2.0**-24 * (xmax + 1.0)
         self._half_skin2 = h * h if h > 0.0 else -1.0
         # a patch (pairs of the balls beyond half the skin) keeps the list valid while no ball has moved more
-        # than the skin: the grid search of VerletList.patch_pairs then still finds every partner
-        h = skin - 4e-6 * float(s.box.max()) - 8.0 * 2.0**-24 * (xmax + 1.0)
+        # than a cell side less the cut-off (at least the skin): the grid search of VerletList.patch_pairs then
+        # still finds every partner in the 27 cells around a fast ball (all of an axis with fewer than 3 cells)
+        dims = self._vl.dims
+        side = min((float(s.box[i]) / float(dims[i]) if dims[i] >= 3 else math.inf) for i in range(3))
+        h = min(side - cutoff, 0.499 * float(s.box.min())) - 4e-6 * float(s.box.max()) - 8.0 * 2.0**-24 * (xmax + 1.0)
         self._full_skin2 = h * h if PATCH_FAST_BALLS and h > 0.0 and self._half_skin2 > 0.0 else -1.0
         self._patch = self._no_patch
         self._vl_key = key

@@ -392,24 +392,32 @@ def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
 # the centres it read and wrote (``hsh``): the packer compares them to see centres moved between steps.
 
 @njit(nogil=True, cache=True, inline="always")
-def _pair_push(dx: float, dy: float, dz: float, reach: float, p: int, q: int, seed: int) -> tuple:
-    """Repulsion on ball p from q (SPEC 3.1) for ``d = x_p - x_q`` (minimum image) and the reach ``s (r_p + r_q)``:
-    the push ``0.5 ov d / |d|`` (a hashed direction for coincident centres), the overlap and whether they
-    overlap. Zero beyond the reach."""
+def _pair_add(dx, dy, dz, reach, p, q, seed, fx, fy, fz, omax_b, cnt_b):
+    """Add the repulsion on ball p from q (SPEC 3.1) to p's sums, for ``d = x_p - x_q`` (minimum image) and the
+    reach ``s (r_p + r_q)``: the push ``0.5 ov d / |d|`` (a hashed direction for coincident centres), the
+    largest overlap, and the overlap count (pairs with q > p). Nothing beyond the reach. Inlined into the fused
+    step, so the sums run exactly as if written there."""
     d2 = dx * dx + dy * dy + dz * dz
     inside = d2 < reach * reach
     d = math.sqrt(d2)
     ov = reach - d if inside else 0.0
+    if ov > omax_b:
+        omax_b = ov
+    cnt_b += np.int64(inside & (q > p))
     if d > 1e-12 * reach:
         w = 0.5 * ov / d
-        return w * dx, w * dy, w * dz, ov, inside
-    if inside:
+        fx += w * dx
+        fy += w * dy
+        fz += w * dz
+    elif inside:
         a_ = p if p < q else q
         b_ = q if p < q else p
         ux, uy, uz = _hash_dir(a_, b_, seed)
         sg = 0.5 * ov if p < q else -0.5 * ov
-        return sg * ux, sg * uy, sg * uz, ov, inside
-    return 0.0, 0.0, 0.0, ov, inside
+        fx += sg * ux
+        fy += sg * uy
+        fz += sg * uz
+    return fx, fy, fz, omax_b, cnt_b
 
 
 NO_BALL = np.int64(2**62)  # beyond every ball index
@@ -423,15 +431,9 @@ def _patch_upto(qlim, pp, pe, pq, ps, xf, r, px, py, pz, rp, p, softshell, seed,
     while pp < pe and pq[pp, 1] <= qlim:
         qp = pq[pp, 1]
         if qp < qlim:
-            gx, gy, gz, ov, inside = _pair_push(
+            fx, fy, fz, omax_b, cnt_b = _pair_add(
                 (px - xf[3 * qp]) - ps[pp, 0], (py - xf[3 * qp + 1]) - ps[pp, 1], (pz - xf[3 * qp + 2]) - ps[pp, 2],
-                softshell * (rp + r[qp]), p, qp, seed)
-            if ov > omax_b:
-                omax_b = ov
-            cnt_b += np.int64(inside & (qp > p))
-            fx += gx
-            fy += gy
-            fz += gz
+                softshell * (rp + r[qp]), p, qp, seed, fx, fy, fz, omax_b, cnt_b)
         pp += 1
     return pp, fx, fy, fz, omax_b, cnt_b
 
@@ -554,15 +556,10 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
                 if pp < pe:  # patch partners before this one, in ascending order
                     pp, fx, fy, fz, omax_b, cnt_b = _patch_upto(q, pp, pe, pq, ps, xf, r, px, py, pz, rp, p,
                                                                 softshell, seed, fx, fy, fz, omax_b, cnt_b)
-                gx, gy, gz, ov, inside = _pair_push(
+                fx, fy, fz, omax_b, cnt_b = _pair_add(
                     (px - xf[oi]) - hsx[j], (py - xf[oi + np.uint64(1)]) - hsy[j],
-                    (pz - xf[oi + np.uint64(2)]) - hsz[j], softshell * (rp + r[uq]), p, q, seed)
-                if ov > omax_b:
-                    omax_b = ov
-                cnt_b += np.int64(inside & (q > p))
-                fx += gx
-                fy += gy
-                fz += gz
+                    (pz - xf[oi + np.uint64(2)]) - hsz[j], softshell * (rp + r[uq]), p, q, seed,
+                    fx, fy, fz, omax_b, cnt_b)
         if pp < pe:  # patch partners after the last listed one
             pp, fx, fy, fz, omax_b, cnt_b = _patch_upto(NO_BALL, pp, pe, pq, ps, xf, r, px, py, pz, rp, p, softshell,
                                                         seed, fx, fy, fz, omax_b, cnt_b)

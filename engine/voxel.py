@@ -633,7 +633,8 @@ def _slab_count(s, tz, starts, ent, cx, cy, cz, r, h, n, half, nw, row_cap):
     if starts[s + 1] == starts[s]:
         return 0
     bits = np.zeros((z1 - z0) * ny * nw, dtype=np.uint64)
-    # row lists, flushed when the next ball might not fit; ``row_cap`` holds the rows of any one ball
+    # row lists, flushed when the next ball might not fit; ``row_cap`` holds the rows of one ball, mostly (they
+    # grow for a ball that needs more)
     cap = row_cap
     row_cx = np.empty(cap)
     row_dyz2 = np.empty(cap)
@@ -678,19 +679,31 @@ def _slab_count(s, tz, starts, ent, cx, cy, cz, r, h, n, half, nw, row_cap):
                     if iy == ny:
                         iy = 0
             continue
-        # at most 2 rb / hy + 3 candidate rows (`_row_margin`, `_near_range`) in each of hi - lo + 1 planes
-        ball_rows = (hi - lo + 1) * (int(2.0 * rb * ihy) + 5)
-        if nrow + ball_rows > cap:
-            _rows_flush(bits, nrow, row_cx, row_dyz2, row_r2, row_off, row_flag, row_word, row_span, hx, ihx,
-                        nx, half_x, wmin)
-            nrow = 0
-        # the ball's candidate rows: they hold every row of any plane that meets the ball
+        # the ball's candidate rows: they hold every row of any plane that meets the ball (about 2 rb / hy + 3;
+        # more in a window so long that the rounding margin `_row_margin` spans rows)
         if tight:
             y0 = math.ceil((cyb - rb) * ihy - 0.5 - my)
             y1 = math.floor((cyb + rb) * ihy - 0.5 + my)
         else:
             y0, y1 = _near_range(cyb, rb, hy, ihy)
         nr = y1 - y0 + 1
+        if nr > ball_dy2.shape[0]:
+            ball_dy2 = np.empty(nr)
+            ball_off = np.empty(nr, dtype=np.int64)
+        ball_rows = (hi - lo + 1) * nr  # at most this many rows listed in the hi - lo + 1 planes
+        if nrow + ball_rows > cap:
+            _rows_flush(bits, nrow, row_cx, row_dyz2, row_r2, row_off, row_flag, row_word, row_span, hx, ihx,
+                        nx, half_x, wmin)
+            nrow = 0
+            if ball_rows > cap:  # more than the caller's estimate for one ball: room for this one
+                cap = ball_rows
+                row_cx = np.empty(cap)
+                row_dyz2 = np.empty(cap)
+                row_r2 = np.empty(cap)
+                row_off = np.empty(cap, dtype=np.int64)
+                row_flag = np.empty(cap, dtype=np.int8)
+                row_word = np.empty(cap, dtype=np.int64)
+                row_span = np.empty(cap, dtype=np.int64)
         iy = _wrap_index(y0, ny)
         for t in range(nr):
             dy = (y0 + t + 0.5) * hy - cyb

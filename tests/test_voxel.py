@@ -411,6 +411,25 @@ def test_covered_voxels_very_long_axes(shape):
         assert covered_voxels(x, r, box, shape=shape, parallel=parallel) == (int(img.sum()), img.size)
 
 
+@pytest.mark.parametrize("zlen", [1e8, 4e8])
+def test_covered_voxels_in_a_window_whose_rounding_margin_spans_rows(zlen):
+    """A window so long (|box| 1e8-4e8 against voxels of 2) that the rows' rounding margin spans 3-12 rows:
+    a ball has more candidate rows than the window has (+4), and more than the callers' estimate of one
+    ball's rows. The count equals the image's and the brute force's (this wrote past its row buffers)."""
+    rng = np.random.default_rng(4)
+    box = np.array([10.0, 10.0, zlen])
+    shape = (5, 5, 400)
+    x = np.column_stack([rng.uniform(0.0, 10.0, 40), rng.uniform(0.0, 10.0, 40), rng.uniform(0.0, zlen, 40)])
+    r = rng.uniform(0.5, 3.0, 40)
+    x[:, 2] = np.round(x[:, 2] / (zlen / 400) - 0.5) * (zlen / 400) + (zlen / 800)  # balls on the planes
+    ref = reference(x, r, box, shape)
+    assert (ref > 0).sum() > 40
+    img = voxelize(x, r, box, shape=shape)
+    assert np.array_equal(img > 0, ref > 0)
+    for parallel in (False, True):
+        assert covered_voxels(x, r, box, shape=shape, parallel=parallel) == (int((ref > 0).sum()), ref.size)
+
+
 def test_covered_voxels_empty_and_zero_radius():
     assert covered_voxels(np.zeros((0, 3)), np.zeros(0), np.ones(3), shape=(4, 5, 6)) == (0, 120)
     x = np.random.default_rng(1).uniform(0.0, 1.0, size=(20, 3))

@@ -384,6 +384,11 @@ def _cross_checks(d: dict) -> None:
                           "is 'fixed' but fibers.radius is a distribution; use 'per_fiber' or 'per_point'")
     pk = d["packing"]
     s = pk["softshell"]
+    if pk["end_step"] == "shrink" and pk["max_overlap"] > 2.0 * s:
+        # accepted overlaps stay below max_overlap r_min, and shrink takes overlap / (2 softshell) off a radius
+        raise ConfigError("packing.max_overlap", pk["max_overlap"],
+                          f"must be at most 2 x softshell = {_fmt(2.0 * s)} with end_step = 'shrink' (the radii "
+                          "shrunk by half the accepted overlap must stay positive); or use end_step = 'repulsion'")
     rmax = max_radius_bound(fib["radius"])
     reach = 2.0 * s * rmax
     for i, ax in enumerate("xyz"):

@@ -601,7 +601,13 @@ class Packer:
         if kind == "shrink":
             _mo, _cnt, ov = self._overlaps(sft, per_ball=True)
             shrink = ov > 0
-            s.r[shrink] = (s.r[shrink] - ov[shrink] / (2.0 * sft)) * (1.0 - 1e-12)
+            r_new = (s.r[shrink] - ov[shrink] / (2.0 * sft)) * (1.0 - 1e-12)
+            if r_new.size and not float(r_new.min()) > 0.0:
+                raise ConfigError("packing.end_step", "shrink",
+                                  f"would shrink a ball to radius {float(r_new.min()):.4g} (largest overlap "
+                                  f"{float(ov.max()):.4g}, more than 2 x softshell x its radius); pack further "
+                                  "or use end_step = 'repulsion'")
+            s.r[shrink] = r_new
             self._rmin = self._rmax = None
             self._have_prev = False
         elif kind == "repulsion":

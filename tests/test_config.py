@@ -169,6 +169,9 @@ def test_cli_presets_lists_all_six():
     ({"orientation": {"axis": [10**400, 0, 0]}}, "orientation.axis"),
     ({"fibers": {"length": {"dist": "normal", "mean": 10**400, "sd": 1}}}, "fibers.length.mean"),
     ({"fibers": {"length": {"dist": ["normal"]}}}, "fibers.length.dist"),
+    # shrink takes half the accepted overlap (up to max_overlap r_min) off a radius: it must stay positive
+    ({"packing": {"max_overlap": 2.5}}, "packing.max_overlap"),
+    ({"packing": {"max_overlap": 2.1, "softshell": 1.04}}, "packing.max_overlap"),
 ])
 def test_bad_values_name_the_key(doc, key):
     with pytest.raises(ConfigError) as e:
@@ -191,6 +194,14 @@ def test_invalid_toml_and_missing_file(tmp_path):
     (tmp_path / "bin.toml").write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(ConfigError):
         load_toml(tmp_path / "bin.toml")
+
+
+def test_large_accepted_overlaps_need_an_end_step_other_than_shrink():
+    assert Config({"packing": {"max_overlap": 2.0}}).packing.max_overlap == 2.0  # r' > r_min - r_min = 0
+    assert Config({"packing": {"max_overlap": 2.1, "softshell": 1.05}}).packing.max_overlap == 2.1
+    assert Config({"packing": {"max_overlap": 10.0, "end_step": "repulsion"}}).packing.max_overlap == 10.0
+    with pytest.raises(ConfigError, match="end_step = 'shrink'"):
+        Config({"packing": {"max_overlap": 10.0}})
 
 
 def test_overrides():

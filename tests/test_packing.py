@@ -180,6 +180,19 @@ def test_shrink_end_step_leaves_no_overlap():
     assert pk.overlap_now() == (0.0, 0)
 
 
+def test_shrink_that_would_leave_a_radius_at_or_below_zero_changes_nothing():
+    """``end_step("shrink")`` called on a state whose overlap is beyond twice a radius (the GUI's End step
+    offers it before acceptance): a clear error naming the end step, and the radii as they were."""
+    cfg = dense_cfg()
+    pk = Packer(random_walk(cfg), cfg)
+    s = pk.system
+    s.x[int(s.offsets[1])] = s.x[0]  # the first ball of fiber 1 on top of ball 0: overlap 2 r
+    r0 = s.r.copy()
+    with pytest.raises(ConfigError, match="packing.end_step"):
+        pk.end_step("shrink")
+    assert np.array_equal(s.r, r0) and not pk.end_step_done
+
+
 def test_shrink_with_softshell_keeps_the_gap():
     cfg = dense_cfg(softshell=1.05)
     pk = Packer(random_walk(cfg), cfg)

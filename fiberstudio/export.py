@@ -41,9 +41,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyvista as pv
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
-from vtkmodules.vtkFiltersCore import vtkStaticCleanPolyData, vtkTriangleFilter
+from vtkmodules.vtkFiltersCore import vtkAppendPolyData, vtkStaticCleanPolyData, vtkTriangleFilter
 from vtkmodules.vtkIOGeometry import vtkSTLWriter
 from vtkmodules.vtkIOPLY import vtkPLYWriter
 from vtkmodules.vtkIOXML import vtkXMLImageDataWriter, vtkXMLPolyDataWriter
@@ -146,6 +147,8 @@ def export_vtp(system: FiberSystem, path: str | os.PathLike[str], *, mode: str =
 def tube_mesh(system: FiberSystem, *, wrapped: bool = False, n_sides: int = 12) -> vtkPolyData:
     """Closed, triangulated tube surfaces of all chains (points merged), with ``fiber_id`` and ``fiber_rgb``.
 
+    A fiber of a single ball is a sphere of its radius (``n_sides`` around, ``n_sides - 1`` rings).
+
     Parameters
     ----------
     system : FiberSystem
@@ -165,8 +168,21 @@ def tube_mesh(system: FiberSystem, *, wrapped: bool = False, n_sides: int = 12) 
     rgb.SetName("fiber_rgb")
     lines.GetPointData().AddArray(rgb)
     tube = tube_filter(lines, n_sides)
+    # a fiber of one ball is a sphere (vtkTubeFilter drops one-point lines): the view's mesh of it
+    ca = lines.GetLines()
+    single = np.zeros(0, dtype=np.int64)
+    if ca is not None and ca.GetNumberOfCells():
+        offs = vtk_to_numpy(ca.GetOffsetsArray())
+        single = vtk_to_numpy(ca.GetConnectivityArray())[offs[:-1][np.diff(offs) == 1]].astype(np.int64)
+    surface = tube
+    if single.size:
+        ball = _sphere_mesh(lines, single, n_sides)
+        append = vtkAppendPolyData()
+        append.AddInputConnection(tube.GetOutputPort())
+        append.AddInputData(ball)
+        surface = append
     clean = vtkStaticCleanPolyData()  # merges the cap points with the end rings (exactly coincident)
-    clean.SetInputConnection(tube.GetOutputPort())
+    clean.SetInputConnection(surface.GetOutputPort())
     clean.SetTolerance(0.0)
     tri = vtkTriangleFilter()
     tri.SetInputConnection(clean.GetOutputPort())
@@ -175,6 +191,26 @@ def tube_mesh(system: FiberSystem, *, wrapped: bool = False, n_sides: int = 12) 
     tri.Update()
     out = vtkPolyData()
     out.ShallowCopy(tri.GetOutput())
+    return out
+
+
+def _sphere_mesh(lines: vtkPolyData, points: np.ndarray, n_sides: int) -> vtkPolyData:
+    """Triangulated spheres (`fiberstudio.tubes`, ``n_sides`` around) at the line points ``points``, with the
+    lines' ``fiber_id``, ``radius`` and ``fiber_rgb`` per vertex."""
+    from fiberstudio.tubes import tube_geometry, tube_topology
+
+    pts = vtk_to_numpy(lines.GetPoints().GetData()).astype(np.float64)[points]
+    pd = lines.GetPointData()
+    radius = vtk_to_numpy(pd.GetArray("radius")).astype(np.float64)[points]
+    topo = tube_topology(np.arange(points.size), points.size, n_sides, 1)
+    xyz = np.empty((topo.n_points, 3))
+    tube_geometry(topo, pts, radius, xyz, np.empty_like(xyz))
+    out = pv.PolyData(xyz, faces=np.column_stack([np.full(len(topo.triangles), 3), topo.triangles]).ravel())
+    for name in ("fiber_id", "radius", "fiber_rgb"):
+        src = vtk_to_numpy(pd.GetArray(name))
+        arr = numpy_to_vtk(np.ascontiguousarray(src[points][topo.point_src]), deep=True)
+        arr.SetName(name)
+        out.GetPointData().AddArray(arr)
     return out
 
 

@@ -8,10 +8,14 @@ difference of the neighbouring rings' centres), ``u`` the previous ring's ``u`` 
 (a discrete parallel transport, so the tube does not twist) and ``v = t x u``. Side point ``s`` is
 ``c + r (cos a_s u + sin a_s v)`` with ``a_s = 2 pi s / n_sides``, its normal ``cos a_s u + sin a_s v``.
 
+A one-point line (a fiber of a single ball) is a sphere of its radius instead: ``n_sides - 1`` rings on
+one centre, ring ``j`` at the polar angle ``theta_j = pi j / n_sides`` about ``t``, so side point ``s`` is
+``c + r (sin theta_j (cos a_s u + sin a_s v) - cos theta_j t)``, closed by the caps of its first and last
+ring (``vtkTubeFilter`` would drop such a line; the model has such fibers, so the meshes keep them).
+
 The topology (`TubeTopology`) depends only on the line starts, the stride and ``n_sides``; moving points
 only need `tube_geometry`, which writes into the mesh's own point and normal arrays (float32). Triangles
-are wound counter-clockwise seen from outside, so back faces can be culled. Lines with fewer than two rings
-(one point) get no tube, as with ``vtkTubeFilter``.
+are wound counter-clockwise seen from outside, so back faces can be culled.
 
 The kernel is serial (``nogil``): it may run on the GUI thread while the packer's parallel kernels run on
 the worker thread. 20,000 balls take about a millisecond.
@@ -46,6 +50,9 @@ class TubeTopology:
         ``(n_rings + 2 k) * n_sides + s`` and ``(n_rings + 2 k + 1) * n_sides + s``.
     triangles : ndarray of int64, shape (n_triangles, 3)
         Mesh point indices, counter-clockwise seen from outside.
+    ring_sin, ring_cos : ndarray of float64, shape (n_rings,)
+        Each ring's radius and its offset along the tangent, in units of the point's radius: 1 and 0 for a
+        tube's rings, ``sin theta_j`` and ``-cos theta_j`` for a sphere's.
     """
 
     n_sides: int
@@ -53,6 +60,8 @@ class TubeTopology:
     ring_starts: np.ndarray
     point_src: np.ndarray
     triangles: np.ndarray
+    ring_sin: np.ndarray
+    ring_cos: np.ndarray
 
     @property
     def n_points(self) -> int:
@@ -95,17 +104,22 @@ def tube_topology(starts: np.ndarray, n_points: int, n_sides: int = 12, stride: 
     st = np.asarray(starts, dtype=np.int64).reshape(-1)
     ends = np.append(st[1:], np.int64(n_points))
     counts = ends - st
-    keep = counts >= 2
+    keep = counts >= 1
     st, counts = st[keep], counts[keep]
-    # rings per line: points 0, stride, 2 stride, ... below count - 1, then the last point
-    n_r = (counts - 2) // stride + 2
+    ball = counts == 1  # a sphere
+    # rings per line: points 0, stride, 2 stride, ... below count - 1, then the last point; a sphere's n_sides - 1
+    n_r = np.where(ball, n_sides - 1, (counts - 2) // stride + 2)
     ring_starts = np.zeros(n_r.size + 1, dtype=np.int64)
     np.cumsum(n_r, out=ring_starts[1:])
     n_rings = int(ring_starts[-1])
     line = np.repeat(np.arange(n_r.size, dtype=np.int64), n_r)
     j = np.arange(n_rings, dtype=np.int64) - ring_starts[line]
     last = j == n_r[line] - 1
-    ring_src = st[line] + np.where(last, counts[line] - 1, j * stride)
+    on_ball = ball[line]
+    ring_src = st[line] + np.where(on_ball, 0, np.where(last, counts[line] - 1, j * stride))
+    theta = np.pi * (j + 1) / n_sides
+    ring_sin = np.where(on_ball, np.sin(theta), 1.0)
+    ring_cos = np.where(on_ball, -np.cos(theta), 0.0)
 
     s = np.arange(n_sides, dtype=np.int64)
     n_tubes = n_r.size
@@ -133,11 +147,14 @@ def tube_topology(starts: np.ndarray, n_points: int, n_sides: int = 12, stride: 
     end_cap = np.stack([np.repeat(c1, f.size), (c1[:, None] + f + 1).reshape(-1), (c1[:, None] + f + 2).reshape(-1)],
                        axis=1)
     triangles = np.ascontiguousarray(np.concatenate([side, start_cap, end_cap]).astype(np.int64))
-    return TubeTopology(n_sides, ring_src, ring_starts, point_src.astype(np.int64), triangles)
+    return TubeTopology(n_sides, ring_src, ring_starts, point_src.astype(np.int64), triangles,
+                        np.ascontiguousarray(ring_sin, dtype=np.float64),
+                        np.ascontiguousarray(ring_cos, dtype=np.float64))
 
 
 @njit(nogil=True, cache=True)
-def _geometry(pts, radius, ring_src, ring_starts, cos_a, sin_a, out_pts, out_nrm):  # pragma: no cover - numba
+def _geometry(pts, radius, ring_src, ring_starts, ring_sin, ring_cos, cos_a, sin_a, out_pts,
+              out_nrm):  # pragma: no cover - numba
     ns = cos_a.size
     n_rings = ring_src.size
     for k in range(ring_starts.size - 1):
@@ -193,10 +210,12 @@ def _geometry(pts, radius, ring_src, ring_starts, cos_a, sin_a, out_pts, out_nrm
             rr = radius[i]
             first = q == q0
             final = q == q1 - 1
+            sr = ring_sin[q]
+            cr = ring_cos[q]
             for s in range(ns):
-                nx = cos_a[s] * ux + sin_a[s] * vx
-                ny = cos_a[s] * uy + sin_a[s] * vy
-                nz = cos_a[s] * uz + sin_a[s] * vz
+                nx = sr * (cos_a[s] * ux + sin_a[s] * vx) + cr * tx
+                ny = sr * (cos_a[s] * uy + sin_a[s] * vy) + cr * ty
+                nz = sr * (cos_a[s] * uz + sin_a[s] * vz) + cr * tz
                 px = cx + rr * nx
                 py = cy + rr * ny
                 pz = cz + rr * nz
@@ -239,7 +258,8 @@ def tube_geometry(topo: TubeTopology, points: np.ndarray, radius: np.ndarray, ou
         return
     ang = 2.0 * np.pi * np.arange(topo.n_sides) / topo.n_sides
     _geometry(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(radius, dtype=np.float64),
-              topo.ring_src, topo.ring_starts, np.cos(ang), np.sin(ang), out_points, out_normals)
+              topo.ring_src, topo.ring_starts, topo.ring_sin, topo.ring_cos, np.cos(ang), np.sin(ang), out_points,
+              out_normals)
 
 
 def warm_up() -> None:

@@ -393,20 +393,34 @@ def _is_vtk_noise(line: str) -> bool:
 
 
 def test_empty_system_and_single_balls(tmp_path):
-    """No fibers (or only single balls, which have no tube): every export still writes a readable file."""
+    """No fibers, or fibers of a single ball: every export writes a readable file. A single ball is a closed
+    sphere in the surface meshes (vtkTubeFilter alone drops it), about 4/3 pi r^3 inside, and it is drawn."""
     from fiberstudio.render import render_image
 
     mu = np.tile([0.0, 0.0, 1.0], (3, 1))
     empty = FiberSystem(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.array([0]), np.full(3, 10.0),
                         np.zeros((0, 3)), np.zeros(0), np.zeros(0))
-    singles = FiberSystem(np.array([[1.0, 2.0, 3.0], [5.0, 5.0, 5.0], [12.0, 1.0, 1.0]]), np.ones(3), mu,
+    singles = FiberSystem(np.array([[1.5, 2.0, 3.0], [5.0, 5.0, 5.0], [12.0, 7.5, 1.5]]), np.ones(3), mu,
                           np.arange(4), np.full(3, 10.0), mu, np.zeros(3), np.full(3, np.pi))
+    images = []
     for k, s in enumerate((empty, singles)):
         ex.export_vtp(s, tmp_path / f"{k}.vtp", mode="wrapped")
         assert read_poly(vtkXMLPolyDataReader, tmp_path / f"{k}.vtp").n_points == s.n_balls
         for fmt, reader in (("stl", vtkSTLReader), ("ply", vtkPLYReader)):
-            ex.export_tubes(s, tmp_path / f"{k}.{fmt}", fmt, wrapped=True)
-            assert read_poly(reader, tmp_path / f"{k}.{fmt}").n_cells == 0
+            for wrapped in (False, True):
+                ex.export_tubes(s, tmp_path / f"{k}.{fmt}", fmt, wrapped=wrapped)
+                m = read_poly(reader, tmp_path / f"{k}.{fmt}")
+                if s.n_balls == 0:
+                    assert m.n_cells == 0
+                    continue
+                assert open_edges(m) == 0
+                # the polyhedron of 12 sides and 11 rings: 94 % of 4/3 pi r^3 (a 12-gon has 95.5 % of its circle)
+                assert 0.9 < m.volume / (3 * 4.0 / 3.0 * np.pi) < 1.0
+                c = s.x % 10.0 if wrapped else s.x
+                d = np.linalg.norm(np.asarray(m.points)[:, None, :] - c[None, :, :], axis=2).min(axis=1)
+                np.testing.assert_allclose(d, 1.0, rtol=1e-6)  # every vertex on a ball's sphere
         info = ex.export_voxels(s, tmp_path / f"{k}.tif", "tiff", voxel_size=1.0, labels=True)
         assert (info["volume_fraction"] > 0) == (s.n_balls > 0)
         assert render_image(s, size=(60, 40), mode="wrapped", balls=True).shape == (40, 60, 3)
+        images.append(render_image(s, size=(80, 60)))
+    assert np.count_nonzero(np.any(images[0] != images[1], axis=2)) > 50  # the spheres are drawn as tubes too

@@ -4,7 +4,8 @@
   over the triangles) is ``n/2 r^2 sin(2 pi/n) L``, positive only if every triangle faces outwards.
 * Every side point lies at the ring's radius from its centre, in the plane normal to the tangent, and its
   normal is the unit offset; cap normals are the tangent.
-* Rings sit at every ``stride``-th point and at each line's end; one-point lines get no tube.
+* Rings sit at every ``stride``-th point and at each line's end; a one-point line is a sphere: its points at
+  the radius from the centre, its normals radial, its volume that of the inscribed polyhedron.
 """
 
 from __future__ import annotations
@@ -76,14 +77,13 @@ def test_helix_geometry_radius_normals_and_outward_faces():
 
 
 def test_rings_at_every_stride_and_line_ends():
-    counts = [1, 2, 5, 7, 8]  # a one-point line gets no tube
+    counts = [1, 2, 5, 7, 8]  # a one-point line is a sphere: n_sides - 1 rings on its point
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     n = int(sum(counts))
     topo = tube_topology(starts, n, n_sides=4, stride=3)
     expect = []
     for s, c in zip(starts, counts):
-        if c >= 2:
-            expect.append(sorted(set(range(s, s + c - 1, 3)) | {s + c - 1}))
+        expect.append([s] * 3 if c == 1 else sorted(set(range(s, s + c - 1, 3)) | {s + c - 1}))
     assert [list(topo.ring_src[a:b]) for a, b in zip(topo.ring_starts[:-1], topo.ring_starts[1:])] == expect
     n_rings = sum(len(e) for e in expect)
     n_tubes = len(expect)
@@ -94,6 +94,35 @@ def test_rings_at_every_stride_and_line_ends():
         tube_topology(starts, n, n_sides=2)
     with pytest.raises(ValueError):
         tube_topology(starts, n, stride=0)
+
+
+@pytest.mark.parametrize("n_sides", [3, 8, 12])
+def test_a_single_ball_is_a_closed_sphere(n_sides):
+    """One-point lines among chains: every point of a ball's sphere at its radius from the centre, normals
+    radial (caps: along the axis), faces outwards, and the enclosed volume that of the polyhedron of its rings
+    and flat caps (a closed form), which approaches 4/3 pi r^3 as the sides grow."""
+    x = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [5.0, 5.0, 5.0], [9.0, -2.0, 1.0], [10.0, -2.0, 1.0]])
+    r = np.array([0.3, 0.3, 1.5, 0.4, 0.4])
+    topo, p, nrm = mesh(x, r, [0, 2, 3], n_sides=n_sides, dtype=np.float64)
+    k = list(topo.ring_starts[:-1]).index(int(np.nonzero(topo.ring_src == 2)[0][0]))  # the sphere's tube index
+    q0, q1 = topo.ring_starts[k], topo.ring_starts[k + 1]
+    assert q1 - q0 == n_sides - 1 and np.all(topo.ring_src[q0:q1] == 2)
+    mine = topo.point_src == 2
+    np.testing.assert_allclose(np.linalg.norm(p[mine] - x[2], axis=1), 1.5, rtol=1e-12)
+    side = np.zeros(topo.n_points, dtype=bool)
+    side[q0 * n_sides:q1 * n_sides] = True
+    np.testing.assert_allclose(nrm[side], (p[side] - x[2]) / 1.5, atol=1e-12)
+    tris = topo.triangles[np.all(mine[topo.triangles], axis=1)]
+    face = np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]])
+    assert np.all(np.einsum("ij,ij->i", face, p[tris].mean(axis=1) - x[2]) > 0)  # outwards
+    # rings at theta_j = pi j / n: frusta between them, the caps' flat discs close the ends
+    th = np.pi * np.arange(1, n_sides) / n_sides
+    a = 0.5 * n_sides * np.sin(2 * np.pi / n_sides)  # area of the unit regular n-gon
+    rad, z = 1.5 * np.sin(th), -1.5 * np.cos(th)
+    frusta = np.sum(a * (z[1:] - z[:-1]) * (rad[1:] ** 2 + rad[1:] * rad[:-1] + rad[:-1] ** 2) / 3.0)
+    assert enclosed_volume(p - x[2], tris) == pytest.approx(frusta, rel=1e-9)
+    if n_sides == 12:
+        assert frusta == pytest.approx(4.0 / 3.0 * np.pi * 1.5**3, rel=0.1)
 
 
 def test_straight_tube_does_not_twist_and_repeated_points_stay_finite():

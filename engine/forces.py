@@ -390,6 +390,15 @@ def run_shift(m: int, lx: float, ly: float, lz: float) -> tuple:
 # also a kept list pair is that very pair (an interacting pair has a single image) and counted once. The
 # kernel records the balls beyond ``half2`` (``fast``, per block, ``P_NFAST`` counts them) and fingerprints of
 # the centres it read and wrote (``hsh``): the packer compares them to see centres moved between steps.
+#
+# The run skip. The first step on a new list (``fill_d``, centres as at the build) writes each run's smallest
+# distance from its ball as a byte ``run_d[k]`` in units of ``rl / 255`` (rounded down, so never above it).
+# Later steps skip a run whose byte says it lay farther than the reach of the largest partner plus the moves of
+# both balls since the build: ball p's own move, and ``skip_base``'s bound on every slow ball's (those within
+# ``half2``; the fast ones' pairs are in the patch). Every pair of a skipped run is beyond the reach now, so it
+# would have added +0.0: the same bits. The kernel reports the largest move of the slow balls it read
+# (``P_DCS``) and the one it wrote (``P_DSLOW``, the next step's bound); the packer scans every run again if a
+# ball moved more than the bound assumed.
 
 @njit(nogil=True, cache=True, inline="always")
 def _pair_add(dx, dy, dz, reach, p, q, seed, fx, fy, fz, omax_b, cnt_b):
@@ -441,19 +450,19 @@ def _patch_upto(qlim, pp, pe, pq, ps, xf, r, px, py, pz, rp, p, softshell, seed,
 RBLOCK = 256
 PREFETCH_AHEAD = 8  # balls: how far ahead the fused step asks for the partners' centres
 PREFETCH_MIN_BALLS = 100_000  # below, the centres stay in the caches and the hints only cost
-NPART = 11
+NPART = 13
 FASTCAP = 16  # fast balls (moved more than half the skin since the list build) recorded per block
 PAIR_BUF = np.uint64(512)  # pairs the fused step's scan keeps at a time (whole runs, each at most 255 pairs)
 RUN_BITS = np.uint64(9)
 RUN_BUF = np.uint64(512)  # runs per scan (1 << RUN_BITS)
 S21, S22, S42, S43 = np.uint64(21), np.uint64(22), np.uint64(42), np.uint64(43)  # the centres' fingerprint
-P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD, P_NFAST = range(NPART)
+P_REP, P_REC, P_TOT, P_OVMAX, P_OVCNT, P_DCUR, P_DNEW, P_RMAX, P_RMIN, P_BAD, P_NFAST, P_DSLOW, P_DCS = range(NPART)
 
 
 @njit(nogil=True, cache=True)
 def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                 seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new,
-                part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh):
+                part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit, skip_base):
     n = x.shape[0]
     lo = bk * RBLOCK
     hi = min(n, lo + RBLOCK)
@@ -465,6 +474,9 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
     cnt_b = 0
     dcur = 0.0
     dnew = 0.0
+    dslow = 0.0
+    dcs = 0.0
+    skipping = inv_dunit > 0.0 and not fill_d
     rmax = 0.0
     rmin = math.inf
     bad = 0
@@ -508,6 +520,13 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
             rmin = rp
         if not math.isfinite(rp):
             bad = 1  # the branch-free pair test would skip a NaN radius silently
+        bx, by, bz = x_build[p, 0], x_build[p, 1], x_build[p, 2]
+        ec = (px - bx) * (px - bx) + (py - by) * (py - by) + (pz - bz) * (pz - bz)
+        if ec > dcur:
+            dcur = ec
+        if ec <= half2 and ec > dcs:
+            dcs = ec
+        kt = (skip_base + softshell * rp + math.sqrt(ec)) * inv_dunit if skipping else math.inf
         # ---- repulsion (SPEC 3.1), partners in ascending index. A scan of the ball's runs keeps the pairs
         # that may add something (closer than the reach; or a distance that overflowed), in order; the force
         # is then summed over those alone. A pair the scan drops would add +0.0 (w = 0), which leaves a sum
@@ -526,6 +545,9 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
             m = np.uint64(0)
             nrun = np.uint64(0)
             while k < kend and nrun < RUN_BUF:
+                if float(run_d[k]) > kt:  # the run lay farther than reach + both moves at the build
+                    k += 1
+                    continue
                 ln, sx, sy, sz = run_shift(np.int64(run_m[k]), lx, ly, lz)
                 if m + np.uint64(ln) > PAIR_BUF:
                     break
@@ -535,6 +557,7 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
                 q0 = np.uint64(run_q[k])
                 tag = (q0 << RUN_BITS) | nrun
                 o = q0 * np.uint64(3)
+                dmin2 = math.inf
                 for i in range(ln):
                     u = np.uint64(i)
                     oi = o + np.uint64(3) * u
@@ -545,6 +568,10 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
                     reach = softshell * (rp + r[q0 + u])
                     hit[m] = tag + (u << RUN_BITS)
                     m += np.uint64((d2 < reach * reach) | (d2 > 1e300))
+                    dmin2 = d2 if d2 < dmin2 else dmin2
+                if fill_d:
+                    cd = math.floor(math.sqrt(dmin2) * inv_dunit * (1.0 - 1e-9)) if dmin2 < 1e300 else 0.0
+                    run_d[k] = np.uint8(cd if cd < 255.0 else 255.0)
                 nrun += np.uint64(1)
                 k += 1
             for t in range(m):
@@ -692,10 +719,6 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
         x_new[p, 2] = nz_
         if not (math.isfinite(nx_) and math.isfinite(ny_) and math.isfinite(nz_)):
             bad = 1
-        bx, by, bz = x_build[p, 0], x_build[p, 1], x_build[p, 2]
-        e = (px - bx) * (px - bx) + (py - by) * (py - by) + (pz - bz) * (pz - bz)
-        if e > dcur:
-            dcur = e
         e = (nx_ - bx) * (nx_ - bx) + (ny_ - by) * (ny_ - by) + (nz_ - bz) * (nz_ - bz)
         if e > dnew:
             dnew = e
@@ -703,6 +726,8 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
             if nfast < FASTCAP:
                 fast[bk, nfast] = p
             nfast += 1
+        elif e > dslow:
+            dslow = e
         # fingerprints of the centres this step read and wrote (changes between steps are seen by them)
         o3 = 3 * p
         wp = np.uint64(2 * p + 1)
@@ -723,6 +748,8 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
     part[bk, P_RMIN] = rmin
     part[bk, P_BAD] = bad
     part[bk, P_NFAST] = nfast
+    part[bk, P_DSLOW] = dslow
+    part[bk, P_DCS] = dcs
     hsh[bk, 0] = hcur
     hsh[bk, 1] = hnew
 
@@ -730,23 +757,25 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
 @njit(nogil=True, cache=True, parallel=True)
 def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
-             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh):
+             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit, skip_base):
     """The fused step (see above), blocks in parallel."""
     for bk in prange(part.shape[0]):
         _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh)
+                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit,
+                    skip_base)
 
 
 @njit(nogil=True, cache=True)
 def step_ser(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
-             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh):
+             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit, skip_base):
     """The fused step, blocks one after the other (the same bits as :func:`step_par`)."""
     for bk in range(part.shape[0]):
         _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
                     seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh)
+                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit,
+                    skip_base)
 
 
 @njit(nogil=True, cache=True)
@@ -835,6 +864,10 @@ def reduce_parts(part, out):
             out[P_BAD] = part[bk, P_BAD]
         if part[bk, P_NFAST] > out[P_NFAST]:
             out[P_NFAST] = part[bk, P_NFAST]  # the most fast balls of one block
+        if part[bk, P_DSLOW] > out[P_DSLOW]:
+            out[P_DSLOW] = part[bk, P_DSLOW]
+        if part[bk, P_DCS] > out[P_DCS]:
+            out[P_DCS] = part[bk, P_DCS]
         if part[bk, P_RMIN] < out[P_RMIN]:
             out[P_RMIN] = part[bk, P_RMIN]
 

@@ -14,7 +14,10 @@ Step order (each call of :meth:`Packer.step` runs it ``n`` times):
 3. one fused kernel per block of balls (``engine.forces.step_par``/``step_ser``):
    repulsion over the list (partners in ascending index), spring and angle
    recover forces, ``F = F_rp + rho (F_rs + F_ra)`` limited to ``F_max``, and
-   ``x_new = x + F`` for every ball from the same configuration (Jacobi);
+   ``x_new = x + F`` for every ball from the same configuration (Jacobi).
+   The first step on a new list notes how far each run of it lay; later steps
+   skip the runs farther than the reach plus both balls' moves since
+   (``RUN_SKIP``; the same bits);
 3b. (opt-in, ``packing.translation_gain`` g > 0) every ball of a fiber also
    moves by g times the fiber's mean displacement of step 3
    (``engine.collective.fiber_translation``); the logged strengths are those of
@@ -146,6 +149,9 @@ PACKING_KEYS = tuple(k.split(".", 1)[1] for k in FIELDS if k.startswith("packing
 # at table1-beta1's 2100 balls on an idle 2-core machine (0.34-0.43 s against 0.52-0.59 s serial to
 # converge). Serial and parallel kernels give the same bits.
 PARALLEL_MIN_BALLS = 1500
+# skip the runs of the list that lay farther than the reach plus both balls' moves since the build (the first
+# step on a list notes each run's distance: 1 byte a run); never changes a result, only the speed
+RUN_SKIP = True
 # Verlet skin as a fraction of the interaction distance 2 s r_max (the list is rebuilt when a ball has moved
 # half the skin; it never changes a result, only the speed).
 SKIN_FRACTION = 0.3
@@ -244,6 +250,11 @@ class Packer:
         self._patch = self._no_patch  # pairs of fast balls the list may miss (VerletList.patch_pairs)
         self._full_skin2 = -1.0
         self.patched_steps = 0
+        self.skip_steps = 0  # steps whose kernel skipped the runs that lay far at the build
+        self._no_run_d = np.zeros(0, dtype=np.uint8)
+        self._run_d = self._no_run_d  # per run: its smallest distance at the build, in units of rl / 255
+        self._inv_dunit = 0.0  # 255 / rl, or 0: no run skip
+        self._dslow2 = math.inf  # the largest squared move since the build of the balls the next step calls slow
         self._cot = np.empty(n)  # cot(alpha0) of every joint (forces.joint_cot)
         self._cot_of = None  # the a_orig array it was made from
         self._abnd = forces.NO_ANGLE_BOUNDS
@@ -283,6 +294,7 @@ class Packer:
         # the run image shifts are exact while every window side exceeds 2 (cutoff + skin)
         skin = min(SKIN_FRACTION * cutoff, max(0.0, 0.499 * float(s.box.min()) - cutoff))
         rl = cutoff + skin
+        self._run_d = self._no_run_d  # dropped before the build, as the list's own runs (peak memory)
         xmax = self._vl.build(s.x, s.box, s.offsets, s.fiber_id, int(related_path), rl, self.parallel)
         np.copyto(self._x_build, s.x, casting="same_kind")
         # margin: the list scan (1e-6 box) and the float32 build positions (2^-24 |x| per component)
@@ -299,6 +311,10 @@ class Packer:
         self._vl_key = key
         self._vl_stale = False
         self._vl_fresh = True  # built on exactly the current centres
+        # the runs' distances at the build, filled by the first step on this list (see forces, the run skip)
+        self._run_d = np.zeros(self._vl.run_q.shape[0], dtype=np.uint8)
+        self._inv_dunit = 255.0 / rl if RUN_SKIP and rl > 0.0 else 0.0
+        self._dslow2 = math.inf
         self.list_builds += 1
 
     # ----------------------------------------------------------------- kernels
@@ -320,6 +336,7 @@ class Packer:
             self._abnd_of = (as_, ae)
         seed = int(self.config.seed) & 0xFFFFFFFF
         red = self._red
+        skip_ok = True
         for _attempt in range(4):
             self._ensure_list(softshell, related_path)
             par = self.parallel
@@ -339,12 +356,20 @@ class Packer:
             gain = float(pk.get("translation_gain", 0.0))
             patching = gain <= 0.0 and self._full_skin2 > 0.0  # the collective translation moves x_new later
             pblk, pq, ps = self._patch
+            fill = self._vl_fresh
+            if self._run_d.shape[0] < vl.run_q.shape[0]:
+                raise RuntimeError("packing step: the run distances do not match the neighbour list")
+            dslow2 = self._dslow2
+            skip_base = math.inf
+            if skip_ok and not fill and dslow2 < math.inf and self._inv_dunit > 0.0:
+                skip_base = float(softshell) * self._rmax + math.sqrt(dslow2) + 1e-9 * float(s.box.max())
             kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, self._abnd, vl.rpos, vl.rcnt, vl.run_q,
                  vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae),
                  spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot,
                  self._centre, self._x_build, self._x_new, self._part, self._prefetch_ahead,
                  self._half_skin2 if patching else math.inf, self._fast, pblk, pq, ps,
-                 s.x.reshape(-1).view(np.uint64), self._x_new.reshape(-1).view(np.uint64), self._hash)
+                 s.x.reshape(-1).view(np.uint64), self._x_new.reshape(-1).view(np.uint64), self._hash,
+                 self._run_d, fill, self._inv_dunit, skip_base)
             momentum = 0.0  # a second attempt has no previous centres any more
             forces.reduce_parts(self._part, red)
             if red[forces.P_RMIN] != self._rmin or red[forces.P_RMAX] > self._rmax:
@@ -362,11 +387,16 @@ class Packer:
                     # centres moved behind the packer's back: the list may miss pairs
                     self._vl_stale = True
                     continue
+                if skip_base < math.inf and red[forces.P_DCS] > dslow2:
+                    skip_ok = False  # a ball moved more than the skip assumed: the step again, every run scanned
+                    continue
             if gain > 0.0:
                 # opt-in collective translation (SPEC 3.7): the rigid part of each fiber's move, amplified
                 move = collective.fiber_translation if par else collective.fiber_translation_ser
                 move(s.x, self._x_new, s.offsets, gain, self._x_build, self._dnew_f)
                 red[forces.P_DNEW] = forces.det_max(self._dnew_f) if self._dnew_f.size else 0.0
+            self.skip_steps += skip_base < math.inf
+            self._dslow2 = float(max(red[forces.P_DSLOW], red[forces.P_DNEW]) if gain > 0.0 else red[forces.P_DSLOW])
             self._next_patch(red, patching, softshell, related_path)
             self._vl_fresh = False  # the caller moves the centres to x_new
             return red

@@ -494,3 +494,112 @@ def test_many_fast_balls_rebuild_the_list_instead():
             assert fast <= limit
         seen_many |= fast > limit
     assert seen_many and pk.patched_steps > 0  # both cases came up
+
+
+# ---- the run skip: runs that lay farther than the reach plus both balls' moves since the build
+
+
+def _runs(pk: Packer) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every run of the list: its index, its ball, its first partner, its length and its image shift."""
+    vl, s = pk._vl, pk.system
+    owner = np.repeat(np.arange(s.n_balls), vl.rcnt.astype(np.int64))
+    k = np.concatenate([np.arange(a, a + c) for a, c in zip(vl.rpos.astype(np.int64), vl.rcnt.astype(np.int64))])
+    m = vl.run_m[k].astype(np.int64)
+    shift = np.stack([((m >> b) & 0xFF) - 128 for b in (8, 16, 24)], axis=1) * s.box
+    return k, owner, vl.run_q[k].astype(np.int64), m & 0xFF, shift
+
+
+def _run_min_distance(pk: Packer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per run (index, ball): the smallest distance of its partners from its ball at the build, in float64."""
+    k, owner, q0, ln, shift = _runs(pk)
+    run = np.repeat(np.arange(k.size), ln)
+    q = q0[run] + np.arange(run.size) - np.repeat(np.cumsum(ln) - ln, ln)
+    xb = pk._x_build.astype(np.float64)
+    d = np.linalg.norm(xb[owner[run]] - xb[q] - shift[run], axis=1)
+    dmin = np.full(k.size, np.inf)
+    np.minimum.at(dmin, run, d)
+    return k, owner, dmin
+
+
+@pytest.mark.parametrize("seed", [4, 9])
+def test_run_distance_codes_are_tight_lower_bounds(seed):
+    """The first step on a new list writes each run's smallest build distance as a byte of ``rl / 255``: never
+    above the distance (brute force), at most one unit below it, and far runs exist to skip."""
+    cfg = bench_like(3000, seed=seed)
+    pk = Packer(random_walk(cfg), cfg)
+    for steps in (1, 14, 9):
+        pk.step(steps)
+        k, owner, dmin = _run_min_distance(pk)
+        unit = pk._vl.rl / 255.0
+        code = pk._run_d[k].astype(np.float64)
+        assert np.all(code * unit <= dmin)
+        # floor with a relative 1e-9 margin; the build centres kept in float32
+        assert np.all(code * unit >= np.minimum(dmin, pk._vl.rl) - unit - 1e-6 * pk._vl.rl)
+        assert np.mean(code * unit > 2.0 + 0.2) > 0.2  # reach 2 (r = 1): a fifth of the runs lie far
+
+
+@pytest.mark.parametrize("limit,gain", [(10**12, 0.0), (0, 0.0), (0, 0.5)])
+def test_the_run_skip_keeps_the_bits(monkeypatch, limit, gain, patch_always):
+    """Packing that skips the far runs equals packing that scans every run, bit for bit, serial and parallel,
+    with the patch of fast balls and with the collective translation (no patch), while most steps skip."""
+    monkeypatch.setattr(packer_mod, "PARALLEL_MIN_BALLS", limit)
+    cfg = bench_like(4000, seed=8)
+    if gain:
+        cfg = cfg.with_values({"packing.translation_gain": gain})
+    system = random_walk(cfg)
+    skip = Packer(system.copy(), cfg)
+    skip.step(60)
+    monkeypatch.setattr(packer_mod, "RUN_SKIP", False)
+    plain = Packer(system.copy(), cfg)
+    plain.step(60)
+    assert plain.skip_steps == 0 and skip.skip_steps >= 30
+    assert (skip.patched_steps > 0) == (gain == 0.0)
+    assert digest(skip) == digest(plain)
+    assert np.array_equal(skip.history.overlap_pairs, plain.history.overlap_pairs)
+
+
+def test_a_ball_moved_beyond_the_skip_margin_between_steps_is_seen():
+    """Right after a list build, move a ball in place (less than half the skin: the list stays valid) into
+    contact with a ball whose run holding it lies beyond that ball's skip threshold. The step sees the move
+    (the slowest balls moved more than the skip assumed), scans every run, and equals a fresh packer's step."""
+    cfg = bench_like(4000, seed=3)
+    a = Packer(random_walk(cfg), cfg)
+    s = a.system
+    soft = float(cfg.packing.softshell)
+    found = None
+    for _ in range(300):
+        builds = a.list_builds
+        a.step(1)
+        if a.list_builds == builds or a._dslow2 > 0.11**2:
+            continue  # wanted: the step just done was the first on a new list, whose balls moved little
+        k, owner, dmin = _run_min_distance(a)
+        unit = a._vl.rl / 255.0
+        xb = a._x_build.astype(np.float64)
+        disp = np.linalg.norm(s.x - xb, axis=1)
+        half = math.sqrt(a._half_skin2)
+        thr = soft * (s.r[owner] + s.r.max()) + disp[owner] + math.sqrt(a._dslow2) + 0.01
+        far = np.nonzero((a._run_d[k] * unit > thr) & (dmin < thr + 0.1))[0]
+        for j in far.tolist():
+            q = int(owner[j])
+            kk, _, q0, ln, shift = (v[j] for v in _runs(a))
+            for p in range(int(q0), int(q0 + ln)):
+                d = s.x[p] - (s.x[q] + shift)
+                dist = float(np.linalg.norm(d))
+                move = -d / dist * (dist - 0.95 * soft * (s.r[p] + s.r[q]))  # into contact with q
+                if np.linalg.norm(s.x[p] + move - xb[p]) < half - 0.02:
+                    found = (p, move)
+                    break
+            if found:
+                break
+        if found:
+            break
+    assert found, "no ball to move into a skipped run: the test needs one"
+    p, move = found
+    s.x[p] += move
+    b = Packer(s.copy(), cfg, step=a.step_count)
+    skips = a.skip_steps
+    a.step(1)
+    assert a.skip_steps == skips  # the step with the move scanned every run
+    a.step(2)
+    b.step(3)
+    assert a.system.x.tobytes() == b.system.x.tobytes()

@@ -50,7 +50,8 @@ def _run_kernel(pk: Packer, abnd: np.ndarray, ahead: int = 0) -> tuple[np.ndarra
                     vl.run_q, vl.run_m, s.box, float(p.softshell), 5, float(p.rho), float(ds), float(de),
                     float(as_), float(ae), lo, hi, float(p.max_step) * float(s.r.min()), 0.0, False, pk._rot,
                     pk._centre, pk._x_build, x_new, part, ahead, math.inf, pk._fast, *pk._no_patch,
-                    s.x.reshape(-1).view(np.uint64), x_new.reshape(-1).view(np.uint64), pk._hash)
+                    s.x.reshape(-1).view(np.uint64), x_new.reshape(-1).view(np.uint64), pk._hash, pk._run_d, False,
+                    0.0, math.inf)
     return x_new, part
 
 

@@ -73,6 +73,8 @@ class Field:
 
 
 def _fmt(v: float) -> str:
+    if isinstance(v, int) and not isinstance(v, bool):
+        return str(v)  # exact, e.g. the seed's 2^63 - 1
     if float(v).is_integer() and abs(v) < 1e15:
         return str(int(v))
     return repr(float(v))

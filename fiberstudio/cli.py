@@ -122,6 +122,10 @@ def _print_report(rep: dict, out) -> None:
         print(f"{k:<16}{f(q.get(k)):>12}{f(i.get(k)):>12}{f(fi.get(k)):>12}")
     print(f"max overlap {f(fi.get('max_overlap'))} ({fi.get('overlap_pairs')} pairs), "
           f"aspect ratio {f(fi.get('aspect_ratio'))}")
+    if rep["status"] == "overlap_too_large":
+        # the paper's stop limit counts fibers, not overlapping balls: dilute or short-fiber systems meet it early
+        print("hint: the stop rule (total force below packing.stop_factor x window side x fibers) was met with "
+              "overlaps left; a smaller packing.stop_factor, or packing.stop_on = \"strengths\", packs further")
 
 
 def build_parser() -> argparse.ArgumentParser:

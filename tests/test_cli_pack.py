@@ -192,6 +192,25 @@ def test_not_converged_exit_3_outputs_written_and_overrides(runs):
     assert not np.array_equal(st["x"][:3], state(d, "A")["x"][:3])
 
 
+def test_overlap_too_large_says_how_to_pack_further(tmp_path, capsys):
+    """A dilute system meets the paper's stop limit (it counts fibers, not overlapping balls) with overlaps left:
+    exit 3, and a hint naming the keys that pack further; which they do, to an accepted state."""
+    from fiberstudio.cli import main
+
+    (tmp_path / "dilute.toml").write_text(
+        "seed = 3\n[window]\nsize = [40.0, 200.0, 60.0]\n[fibers]\ncount = 40\nlength = 20.0\nradius = 2.0\n",
+        encoding="utf-8")
+    code = main(["pack", str(tmp_path / "dilute.toml"), "-o", str(tmp_path / "a"), "--quiet", "--no-snapshot"])
+    out = capsys.readouterr().out
+    assert code == 3 and report(tmp_path, "a")["status"] == "overlap_too_large"
+    hint = [line for line in out.splitlines() if line.startswith("hint:")]
+    assert len(hint) == 1 and "packing.stop_factor" in hint[0] and "packing.stop_on" in hint[0]
+    code = main(["pack", str(tmp_path / "dilute.toml"), "-o", str(tmp_path / "b"), "--quiet", "--no-snapshot",
+                 "--set", "packing.stop_factor=1e-5"])
+    out = capsys.readouterr().out
+    assert code == 0 and report(tmp_path, "b")["status"] == "converged" and "hint:" not in out
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # bad input: exit 2, one line on stderr naming the key, no traceback
 

@@ -73,6 +73,10 @@ def _warm_up() -> None:
     from engine.randomwalk import random_walk
 
     cfg = bench_config(2000)
+    # the opt-in forces (orientation, collective translation, momentum), the estimator records and both end
+    # steps too: a figure must not time a first compile (a cold cache after a change or on a fresh clone)
+    extra = cfg.with_values({"packing.orientation_force": 0.5, "packing.translation_gain": 0.5,
+                             "packing.momentum": 0.5, "estimators.every": 2})
     saved = P.PARALLEL_MIN_BALLS
     try:
         for limit in (10**12, 0):
@@ -80,6 +84,10 @@ def _warm_up() -> None:
             pk = Packer(random_walk(cfg), cfg)
             pk.step(3)
             pk.overlap_now()
+            for end in ("shrink", "repulsion"):
+                pk = Packer(random_walk(extra), extra)
+                pk.step(4)
+                pk.end_step(end)
     finally:
         P.PARALLEL_MIN_BALLS = saved
     random_walk(bench_config(30_000))

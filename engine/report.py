@@ -109,7 +109,9 @@ def write_history_csv(packer: Packer, path: str | Path) -> None:
 
     Estimator columns are filled on the steps where they were recorded
     (every ``estimators.every`` steps, and at the start and end) and empty
-    elsewhere. Step 0 (the random walk) is the first row when recorded.
+    elsewhere. Step 0 (the random walk) is the first row when recorded. After an end step the last row's
+    estimators are those of the final state (as ``report.json``'s ``final``), while its force and overlap
+    columns stay those the last packing step logged, before the end step.
     """
     p = Path(path)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")

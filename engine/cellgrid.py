@@ -55,7 +55,7 @@ def grid_dims(box: np.ndarray, cutoff: float) -> np.ndarray:
         raise ConfigError("window.size", box.tolist(),
                           f"is below twice the interaction distance {cutoff:.6g} (needs >= {2*cutoff:.6g})")
     dims = np.floor(box / cutoff).astype(np.int64)
-    # keep the cell count bounded (memory): at most ~ 4 cells per ball on average is plenty
+    # unbounded here: the grids coarsen it for few balls in a huge window (CellGrid, list_grid)
     return np.maximum(dims, 2)
 
 

@@ -754,16 +754,29 @@ def _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rc
     hsh[bk, 1] = hnew
 
 
+def thread_groups(n_balls: int, threads: int) -> np.ndarray:
+    """Contiguous runs of blocks, one per thread, with about equal numbers of balls: group ``g`` is blocks
+    ``groups[g]:groups[g + 1]``. (A parallel loop over the blocks gives the first thread the extra block: for
+    ``table1-beta1``'s 2100 balls, 9 blocks of which the last holds 52, that is 1280 balls against 820.)"""
+    nblk = (int(n_balls) + RBLOCK - 1) // RBLOCK
+    t = max(1, min(int(threads), nblk))
+    cuts = np.round(np.arange(t + 1) * (float(n_balls) / (t * RBLOCK))).astype(np.int64)
+    cuts[0], cuts[-1] = 0, nblk
+    return np.maximum.accumulate(np.minimum(cuts, nblk))
+
+
 @njit(nogil=True, cache=True, parallel=True)
 def step_par(x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell, seed, rho,
              ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build, x_new, part,
-             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit, skip_base):
-    """The fused step (see above), blocks in parallel."""
-    for bk in prange(part.shape[0]):
-        _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box, softshell,
-                    seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot, centre, x_build,
-                    x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit,
-                    skip_base)
+             ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d, fill_d, inv_dunit, skip_base, groups):
+    """The fused step (see above), the blocks in parallel: each thread the blocks of one of ``groups``
+    (`thread_groups`). Every block writes only its own rows, so the grouping changes no bit."""
+    for g in prange(groups.shape[0] - 1):
+        for bk in range(groups[g], groups[g + 1]):
+            _step_block(bk, x, r, fiber_id, offsets, d_orig, a_orig, cot, abnd, rpos, rcnt, run_q, run_m, box,
+                        softshell, seed, rho, ds, de, as_, ae, spr_lo, spr_hi, f_max, momentum, use_orient, rot,
+                        centre, x_build, x_new, part, ahead, half2, fast, pblk, pq, ps, xbits, xnbits, hsh, run_d,
+                        fill_d, inv_dunit, skip_base)
 
 
 @njit(nogil=True, cache=True)

@@ -52,6 +52,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from engine import collective, forces
@@ -251,6 +252,8 @@ class Packer:
         self._full_skin2 = -1.0
         self.patched_steps = 0
         self.skip_steps = 0  # steps whose kernel skipped the runs that lay far at the build
+        self._groups_key: tuple | None = None
+        self._groups = np.zeros(2, dtype=np.int64)
         self._no_run_d = np.zeros(0, dtype=np.uint8)
         self._run_d = self._no_run_d  # per run: its smallest distance at the build, in units of rl / 255
         self._inv_dunit = 0.0  # 255 / rl, or 0: no run skip
@@ -278,6 +281,15 @@ class Packer:
     def parallel(self) -> bool:
         """Whether the kernels run in parallel (large systems) or serially (no thread wake-ups)."""
         return self._n >= PARALLEL_MIN_BALLS
+
+    def _thread_groups(self) -> np.ndarray:
+        """The blocks each thread of the parallel step takes (``forces.thread_groups``, for numba's current
+        thread count, which is per calling thread)."""
+        key = (self._n, numba.get_num_threads())
+        if key != self._groups_key:
+            self._groups = forces.thread_groups(*key)
+            self._groups_key = key
+        return self._groups
 
     def _ensure_list(self, softshell: float, related_path: int) -> None:
         """(Re)build the Verlet list if it is stale or was built for other parameters."""
@@ -348,7 +360,6 @@ class Packer:
                 axis = np.asarray(self.config.axis, dtype=np.float64)
                 orient(s.x, s.offsets, s.mu0, axis, mode, os_, oe, float(orient_weight), self._rot,
                        self._centre)
-            kern = forces.step_par if par else forces.step_ser
             vl = self._vl
             if self._cot_of is not s.a_orig:
                 forces.joint_cot(s.a_orig, self._cot)
@@ -363,13 +374,17 @@ class Packer:
             skip_base = math.inf
             if skip_ok and not fill and dslow2 < math.inf and self._inv_dunit > 0.0:
                 skip_base = float(softshell) * self._rmax + math.sqrt(dslow2) + 1e-9 * float(s.box.max())
-            kern(s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, self._abnd, vl.rpos, vl.rcnt, vl.run_q,
-                 vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_), float(ae),
-                 spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient, self._rot,
-                 self._centre, self._x_build, self._x_new, self._part, self._prefetch_ahead,
-                 self._half_skin2 if patching else math.inf, self._fast, pblk, pq, ps,
-                 s.x.reshape(-1).view(np.uint64), self._x_new.reshape(-1).view(np.uint64), self._hash,
-                 self._run_d, fill, self._inv_dunit, skip_base)
+            args = (s.x, s.r, s.fiber_id, s.offsets, s.d_orig, s.a_orig, self._cot, self._abnd, vl.rpos, vl.rcnt,
+                    vl.run_q, vl.run_m, s.box, float(softshell), seed, float(rho), float(ds), float(de), float(as_),
+                    float(ae), spr_lo, spr_hi, float(pk["max_step"]) * self._rmin, float(momentum), use_orient,
+                    self._rot, self._centre, self._x_build, self._x_new, self._part, self._prefetch_ahead,
+                    self._half_skin2 if patching else math.inf, self._fast, pblk, pq, ps,
+                    s.x.reshape(-1).view(np.uint64), self._x_new.reshape(-1).view(np.uint64), self._hash,
+                    self._run_d, fill, self._inv_dunit, skip_base)
+            if par:
+                forces.step_par(*args, self._thread_groups())
+            else:
+                forces.step_ser(*args)
             momentum = 0.0  # a second attempt has no previous centres any more
             forces.reduce_parts(self._part, red)
             if red[forces.P_RMIN] != self._rmin or red[forces.P_RMAX] > self._rmax:

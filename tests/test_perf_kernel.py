@@ -171,3 +171,18 @@ def test_prefetch_emits_a_hint_for_any_element_type():
     assert summed(a, b, c) == float(a.sum() + b.sum() + c.sum())
     asm = summed.inspect_asm(summed.signatures[0]).lower()
     assert "prefetch" in asm or "prfm" in asm
+
+
+@pytest.mark.parametrize("n,threads", [(2100, 2), (1, 2), (256, 2), (257, 2), (5000, 3), (50_000, 2), (9000, 8),
+                                       (700, 16)])
+def test_thread_groups_cover_every_block_once_with_balanced_balls(n, threads):
+    """``forces.thread_groups``: contiguous runs of whole blocks, each block in exactly one, at most one group
+    per thread, and the groups' ball counts within one block of each other's share."""
+    g = forces.thread_groups(n, threads)
+    nblk = (n + forces.RBLOCK - 1) // forces.RBLOCK
+    assert g[0] == 0 and g[-1] == nblk and np.all(np.diff(g) >= 0) and len(g) - 1 <= threads
+    balls = np.minimum(g * forces.RBLOCK, n)
+    share = n / (len(g) - 1)
+    assert np.all(np.abs(np.diff(balls) - share) <= forces.RBLOCK)
+    if (n, threads) == (2100, 2):
+        assert g.tolist() == [0, 4, 9]  # 1024 and 1076 balls, not 1280 and 820

@@ -84,6 +84,8 @@ def _warm_up() -> None:
             pk = Packer(random_walk(cfg), cfg)
             pk.step(3)
             pk.overlap_now()
+            s = pk.system  # the patch search, which a short run may not reach
+            pk._vl.patch_pairs(np.arange(4), s.x, s.box, s.offsets, s.fiber_id, 5, 2.0, 256)
             for end in ("shrink", "repulsion"):
                 pk = Packer(random_walk(extra), extra)
                 pk.step(4)

@@ -978,11 +978,24 @@ def det_max(v: np.ndarray) -> float:
     return float(_det_max_ser(np.ascontiguousarray(v, dtype=np.float64)))
 
 
+_EXP_BITS = np.uint64(0x7FF0000000000000)  # a float64 is inf or NaN exactly when these bits are all set
+
+
 @njit(nogil=True, cache=True)
-def all_finite(x: np.ndarray) -> bool:
-    """True if every entry of a 2-d float array is finite."""
-    for i in range(x.shape[0]):
-        for k in range(x.shape[1]):
-            if not math.isfinite(x[i, k]):
-                return False
+def _all_finite_bits(b: np.ndarray) -> bool:
+    """True if none of the float64 bit patterns ``b`` (uint64) is inf or NaN: an integer count per chunk of
+    8192, which vectorises (a loop of ``math.isfinite`` with an early exit does not: 0.28 ms a step at 50k)."""
+    n = b.shape[0]
+    for a in range(0, n, 8192):
+        bad = 0
+        for i in range(a, min(a + 8192, n)):
+            bad += (b[i] & _EXP_BITS) == _EXP_BITS
+        if bad:
+            return False
     return True
+
+
+def all_finite(x: np.ndarray) -> bool:
+    """True if every entry of a float64 array is finite."""
+    v = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    return bool(_all_finite_bits(v.view(np.uint64)))

@@ -186,3 +186,20 @@ def test_thread_groups_cover_every_block_once_with_balanced_balls(n, threads):
     assert np.all(np.abs(np.diff(balls) - share) <= forces.RBLOCK)
     if (n, threads) == (2100, 2):
         assert g.tolist() == [0, 4, 9]  # 1024 and 1076 balls, not 1280 and 820
+
+
+def test_all_finite_against_numpy():
+    """``forces.all_finite`` (bit patterns counted per chunk of 8192) agrees with ``np.isfinite(x).all()``:
+    every kind of inf and NaN (NaN payloads included) at the first, a middle and the last entry of any chunk,
+    and the extreme finite values; strided and empty input."""
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(9000, 3)) * 1e3
+    assert forces.all_finite(x) and forces.all_finite(x[:, ::2]) and forces.all_finite(np.zeros((0, 3)))
+    payload_nan = np.array([0x7FF0000000000001, 0xFFF8000000000123], dtype=np.uint64).view(np.float64)
+    specials = [np.inf, -np.inf, np.nan, *payload_nan, 5e-324, -5e-324, 1.7976931348623157e308, -0.0, 2.0**-1022]
+    for pos in (0, 8191, 8192, 13000, x.size - 1):
+        for v in specials:
+            y = x.copy().reshape(-1)
+            y[pos] = v
+            y = y.reshape(x.shape)
+            assert forces.all_finite(y) == bool(np.isfinite(y).all()), (pos, v)

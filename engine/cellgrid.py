@@ -1027,6 +1027,39 @@ def _patch_scan(fast, x, box, dims, cell_start, order, offsets, fiber_id, relate
     return m
 
 
+@njit(nogil=True, cache=True)
+def _patch_sort(pq, ps, cnt, n, block, pblk):
+    """Sort the first ``cnt`` patch pairs by ball, then partner, keeping the first found of a repeated pair
+    (both balls fast), in place; fill ``pblk`` (where each block of ``block`` balls starts). Returns the count
+    left. The same as ``np.unique`` of ``p n + q`` with ``return_index`` (a stable sort), in one call."""
+    key = np.empty(cnt, dtype=np.int64)
+    for i in range(cnt):
+        key[i] = pq[i, 0] * n + pq[i, 1]
+    idx = np.argsort(key, kind="mergesort")
+    tq = pq[:cnt].copy()
+    ts = ps[:cnt].copy()
+    m = 0
+    last = np.int64(-1)
+    for j in range(cnt):
+        i = idx[j]
+        if m > 0 and key[i] == last:
+            continue
+        last = key[i]
+        pq[m, 0] = tq[i, 0]
+        pq[m, 1] = tq[i, 1]
+        ps[m, 0] = ts[i, 0]
+        ps[m, 1] = ts[i, 1]
+        ps[m, 2] = ts[i, 2]
+        m += 1
+    b = 0
+    for k in range(pblk.shape[0]):  # the first pair of block k or beyond (searchsorted, side "left")
+        lim = k * block
+        while b < m and pq[b, 0] < lim:
+            b += 1
+        pblk[k] = b
+    return m
+
+
 class VerletList:
     """Run-length Verlet list of non-related pairs closer than ``rl`` (see the notes above).
 
@@ -1195,16 +1228,10 @@ class VerletList:
             pq = np.empty((cnt, 2), dtype=np.int64)
             ps = np.empty((cnt, 3))
             _patch_scan(*args, pq, ps)
-        pq = pq[:cnt]
-        ps = ps[:cnt]
-        if cnt:
-            key = pq[:, 0] * n + pq[:, 1]
-            key, first = np.unique(key, return_index=True)  # sorted by ball, then partner
-            pq = pq[first]
-            ps = ps[first]
         nblk = (n + block - 1) // block
-        pblk = np.searchsorted(pq[:, 0], np.arange(nblk + 1, dtype=np.int64) * block).astype(np.int64)
-        return pblk, np.ascontiguousarray(pq), np.ascontiguousarray(ps)
+        pblk = np.empty(nblk + 1, dtype=np.int64)
+        m = _patch_sort(pq, ps, cnt, n, block, pblk)
+        return pblk, pq[:m], ps[:m]
 
     @property
     def nbytes(self) -> int:

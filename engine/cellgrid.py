@@ -965,9 +965,10 @@ def _list_pass_ser(todo, chunks, box, dims, cell_start, order, xs, ns, offsets, 
 
 
 @njit(nogil=True, cache=True)
-def _patch_scan(fast, x, box, dims, cell_start, order, offsets, fiber_id, related_path, reach, pq, ps):
-    """Pairs within reach of each fast ball (both orders) over the cells next to its centre; written to
-    ``pq``/``ps`` while they have room, counted always (see ``VerletList.patch_pairs``)."""
+def _patch_scan(fast, x, box, dims, cell_start, order, offsets, fiber_id, related_path, reach, far, pq, ps):
+    """Pairs within reach of each fast ball (both orders): over the build's cells next to its centre now, and
+    among the ``far`` ones directly; written to ``pq``/``ps`` while they have room, counted always (a pair of
+    two fast balls may come twice; see ``VerletList.patch_pairs``)."""
     nx, ny, nz = dims[0], dims[1], dims[2]
     lx, ly, lz = box[0], box[1], box[2]
     ib0, ib1, ib2 = 1.0 / lx, 1.0 / ly, 1.0 / lz
@@ -1024,6 +1025,41 @@ def _patch_scan(fast, x, box, dims, cell_start, order, offsets, fiber_id, relate
                                 ps[m + 1, 1] = -sy
                                 ps[m + 1, 2] = -sz
                             m += 2
+    # the pairs of two far balls (``far``: moved more than a cell side less the reach, so that neither cell
+    # search above need find the other's build cell), directly
+    for t in range(far.shape[0]):
+        p = far[t]
+        px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+        f = fiber_id[p]
+        ex_lo = max(offsets[f], p - related_path)
+        ex_hi = min(offsets[f + 1] - 1, p + related_path)
+        for u in range(t + 1, far.shape[0]):
+            q = far[u]
+            if q >= ex_lo and q <= ex_hi:
+                continue
+            ex = px - x[q, 0]
+            ey = py - x[q, 1]
+            ez = pz - x[q, 2]
+            sx = lx * float(math.floor(ex * ib0 + 0.5))
+            sy = ly * float(math.floor(ey * ib1 + 0.5))
+            sz = lz * float(math.floor(ez * ib2 + 0.5))
+            dx = ex - sx
+            dy = ey - sy
+            dz = ez - sz
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < reach2 or d2 > 1e300:
+                if m + 2 <= room:
+                    pq[m, 0] = p
+                    pq[m, 1] = q
+                    ps[m, 0] = sx
+                    ps[m, 1] = sy
+                    ps[m, 2] = sz
+                    pq[m + 1, 0] = q
+                    pq[m + 1, 1] = p
+                    ps[m + 1, 0] = -sx
+                    ps[m + 1, 1] = -sy
+                    ps[m + 1, 2] = -sz
+                m += 2
     return m
 
 
@@ -1205,21 +1241,26 @@ class VerletList:
         return xmax
 
     def patch_pairs(self, fast: np.ndarray, x: np.ndarray, box: np.ndarray, offsets: np.ndarray,
-                    fiber_id: np.ndarray, related_path: int, reach: float,
-                    block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    fiber_id: np.ndarray, related_path: int, reach: float, block: int,
+                    moved2: np.ndarray | None = None,
+                    near2: float = -1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every non-related pair closer than ``reach`` that has a ball in ``fast``, at centres ``x``.
 
-        Found on the grid of the last build: that holds every pair it must while no ball has moved more than
-        ``skin`` since the build (the caller checks). Returns ``(pblk, pq, ps)``: the pairs in both orders,
-        sorted by ball then partner, without repeats (``pq`` (M, 2)), the image shift of each (``ps`` (M, 3),
-        ``L k`` with k the nearest image, as the list's runs give it), and where each block of ``block`` balls
-        starts in them (``pblk``).
+        Found on the grid of the last build around each fast ball's centre now, which holds every partner that
+        moved less than a cell side less ``reach`` since the build (the caller keeps the balls not in ``fast``
+        within half the skin); a pair of two fast balls that both moved more (``moved2``, the squared moves of
+        ``fast``, above ``near2``; all of them when not given) is tested directly, however far they moved.
+
+        Returns ``(pblk, pq, ps)``: the pairs in both orders, sorted by ball then partner, without repeats
+        (``pq`` (M, 2)), the image shift of each (``ps`` (M, 3), ``L k`` with k the nearest image, as the list's
+        runs give it), and where each block of ``block`` balls starts in them (``pblk``).
         """
         n = x.shape[0]
         box = np.ascontiguousarray(box, dtype=np.float64)
         fast = np.ascontiguousarray(fast, dtype=np.int64)
+        far = fast if moved2 is None else fast[np.asarray(moved2) > near2]
         args = (fast, x, box, self.dims, self.cell_start, self.order, offsets, fiber_id, int(related_path),
-                float(reach))
+                float(reach), np.ascontiguousarray(far, dtype=np.int64))
         room = 32 * fast.shape[0]  # a fast ball has a few partners within reach: one pass, mostly
         pq = np.empty((room, 2), dtype=np.int64)
         ps = np.empty((room, 3))

@@ -5,8 +5,8 @@ Step order (each call of :meth:`Packer.step` runs it ``n`` times):
 1. keep the Verlet neighbour list (``engine.cellgrid.VerletList``) valid: it
    lists, per ball, the runs of non-related balls within ``2 s r_max + skin``.
    Once a ball has moved half the skin since the build, the few balls beyond
-   it get a patch (their pairs within reach, searched on the build's grid) for
-   the next step; the list is rebuilt when a ball has moved the whole skin,
+   it get a patch (their pairs within reach, searched on the build's grid and
+   among themselves) for the next step; the list is rebuilt when
    more than ``PATCH_MAX_FRACTION`` of the balls (plus 16) or more than
    ``forces.FASTCAP`` in one block are fast, the centres were moved between
    steps, or the radii, softshell or related_path changed;
@@ -249,7 +249,8 @@ class Packer:
         self._hash_next: np.ndarray | None = None  # the written ones of the last step: what the next must read
         self._no_patch = (np.zeros(nblk + 1, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), np.zeros((0, 3)))
         self._patch = self._no_patch  # pairs of fast balls the list may miss (VerletList.patch_pairs)
-        self._full_skin2 = -1.0
+        self._patch_ok = False  # whether the list may be kept past half the skin with a patch
+        self._near2 = 0.0
         self.patched_steps = 0
         self.skip_steps = 0  # steps whose kernel skipped the runs that lay far at the build
         self._groups_key: tuple | None = None
@@ -312,13 +313,15 @@ class Packer:
         # margin: the list scan (1e-6 box) and the float32 build positions (2^-24 |x| per component)
         h = 0.5 * skin - 1e-6 * float(s.box.max()) - 4.0 * 2.0**-24 * (xmax + 1.0)
         self._half_skin2 = h * h if h > 0.0 else -1.0
-        # a patch (pairs of the balls beyond half the skin) keeps the list valid while no ball has moved more
-        # than a cell side less the cut-off (at least the skin): the grid search of VerletList.patch_pairs then
-        # still finds every partner in the 27 cells around a fast ball (all of an axis with fewer than 3 cells)
+        # a patch (the pairs of the balls beyond half the skin) keeps the list valid however far those balls
+        # moved: VerletList.patch_pairs finds their partners that stayed within half the skin in the 27 cells of
+        # the build's grid around them (all of an axis with fewer than 3 cells) while half the skin is at most a
+        # cell side less the cut-off (the list radius makes it so), and tests the pairs among them directly
         dims = self._vl.dims
         side = min((float(s.box[i]) / float(dims[i]) if dims[i] >= 3 else math.inf) for i in range(3))
         h = min(side - cutoff, 0.499 * float(s.box.min())) - 4e-6 * float(s.box.max()) - 8.0 * 2.0**-24 * (xmax + 1.0)
-        self._full_skin2 = h * h if PATCH_FAST_BALLS and h > 0.0 and self._half_skin2 > 0.0 else -1.0
+        self._patch_ok = PATCH_FAST_BALLS and self._half_skin2 > 0.0 and h > 0.0 and h * h >= self._half_skin2
+        self._near2 = h * h if h > 0.0 else 0.0  # a fast ball moved less is found by the grid search from others
         self._patch = self._no_patch
         self._vl_key = key
         self._vl_stale = False
@@ -365,7 +368,7 @@ class Packer:
                 forces.joint_cot(s.a_orig, self._cot)
                 self._cot_of = s.a_orig
             gain = float(pk.get("translation_gain", 0.0))
-            patching = gain <= 0.0 and self._full_skin2 > 0.0  # the collective translation moves x_new later
+            patching = gain <= 0.0 and self._patch_ok  # the collective translation moves x_new later
             pblk, pq, ps = self._patch
             fill = self._vl_fresh
             if self._run_d.shape[0] < vl.run_q.shape[0]:
@@ -420,10 +423,9 @@ class Packer:
     def _next_patch(self, red: np.ndarray, patching: bool, softshell: float, related_path: int) -> None:
         """Whether the list still holds for the centres just computed (``x_new``), with which patch.
 
-        No ball beyond half the skin: the list alone. Else, while no ball has moved more than the skin and the fast
-        balls are few (``PATCH_MAX_FRACTION``, ``forces.FASTCAP`` a block), the pairs of the fast balls are searched
-        on the build's grid (``VerletList.patch_pairs``) and the next step merges them with the list. Else the list
-        is rebuilt.
+        No ball beyond half the skin: the list alone. Else, while the fast balls are few (``PATCH_MAX_FRACTION``,
+        ``forces.FASTCAP`` a block), the pairs of the fast balls are searched on the build's grid
+        (``VerletList.patch_pairs``) and the next step merges them with the list. Else the list is rebuilt.
         """
         self._patch = self._no_patch
         self._hash_next = None
@@ -431,7 +433,7 @@ class Packer:
         if dnew <= self._half_skin2:
             self._vl_stale = False
             return
-        if not patching or dnew > self._full_skin2 or red[forces.P_NFAST] > forces.FASTCAP:
+        if not patching or red[forces.P_NFAST] > forces.FASTCAP:
             self._vl_stale = True
             return
         s = self.system
@@ -440,9 +442,10 @@ class Packer:
             self._vl_stale = True  # many fast balls: their search, step after step, costs more than a build
             return
         fast = self._fast[np.arange(forces.FASTCAP)[None, :] < counts[:, None]]  # ascending
+        moved2 = ((self._x_new[fast] - self._x_build[fast]) ** 2).sum(axis=1)
         # every pair the kernel may keep: the reach of the largest radii covers any radius change within them
         self._patch = self._vl.patch_pairs(fast, self._x_new, s.box, s.offsets, s.fiber_id, related_path,
-                                           2.0 * float(softshell) * self._rmax, forces.RBLOCK)
+                                           2.0 * float(softshell) * self._rmax, forces.RBLOCK, moved2, self._near2)
         self._hash_next = self._hash[:, 1].copy()
         self._vl_stale = False
         self.patched_steps += 1

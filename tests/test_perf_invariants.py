@@ -404,6 +404,49 @@ def test_patch_pairs_are_every_pair_of_a_fast_ball_within_reach():
         assert np.all((pq[pblk[b]:pblk[b + 1], 0] // 256) == b)
 
 
+def test_patch_pairs_of_fast_balls_moved_far_from_their_build_cells():
+    """Fast balls moved several cells since the build (the other balls within half the skin): ``patch_pairs``
+    still finds every pair with one of them within reach, the pairs among them too (some moved onto each
+    other), as brute force does."""
+    cfg = bench_like(3000, seed=6)
+    pk = Packer(random_walk(cfg), cfg)
+    pk.step(3)
+    s = pk.system
+    rng = np.random.default_rng(2)
+    x = s.x.copy()
+    step = rng.normal(size=x.shape)
+    x += 0.25 * step / np.linalg.norm(step, axis=1, keepdims=True) * rng.uniform(0, 1, size=(len(x), 1))
+    fast = np.sort(rng.choice(s.n_balls, 60, replace=False)).astype(np.int64)
+    far = rng.normal(size=(60, 3))
+    x[fast] += 6.0 * far / np.linalg.norm(far, axis=1, keepdims=True)  # 6 units: two cells and more
+    x[fast[30:45]] = x[fast[45:60]] + rng.normal(scale=0.8, size=(15, 3))  # fast balls next to fast balls
+    reach = 2.0
+    pblk, pq, ps = pk._vl.patch_pairs(fast, x, s.box, s.offsets, s.fiber_id, 5, reach, 256)
+    pairs = brute_force_pairs(x, s.box, reach)
+    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
+    want = sorted(zip(i[keep].tolist(), j[keep].tolist()))
+    both = [(a, b) for a, b in want if a in set(fast.tolist()) and b in set(fast.tolist())]
+    assert len(both) >= 10  # pairs of two fast balls, which no build cell search finds
+    assert [tuple(v) for v in pq.tolist()] == want
+    e = x[pq[:, 0]] - x[pq[:, 1]]
+    np.testing.assert_array_equal(ps, s.box * np.floor(e / s.box + 0.5))
+    assert pblk[0] == 0 and pblk[-1] == pq.shape[0]
+    # as the packer calls it: only the fast balls moved beyond a cell side less the reach are paired directly
+    moved2 = ((x[fast] - pk._x_build[fast].astype(np.float64)) ** 2).sum(axis=1)
+    assert 0.0 < pk._near2 < moved2.min()
+    x[fast[:20]] = s.x[fast[:20]]  # some fast balls back near their build cells: found by the grid search
+    moved2 = ((x[fast] - pk._x_build[fast].astype(np.float64)) ** 2).sum(axis=1)
+    assert np.sum(moved2 <= pk._near2) == 20
+    pairs = brute_force_pairs(x, s.box, reach)
+    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
+    want = sorted(zip(i[keep].tolist(), j[keep].tolist()))
+    for m2 in (None, moved2):
+        _, pq, _ = pk._vl.patch_pairs(fast, x, s.box, s.offsets, s.fiber_id, 5, reach, 256, m2, pk._near2)
+        assert [tuple(v) for v in pq.tolist()] == want
+
+
 def _fast_balls(pk: Packer) -> np.ndarray:
     s = pk.system
     moved = ((s.x - pk._x_build.astype(np.float64)) ** 2).sum(1)

@@ -378,6 +378,14 @@ def test_the_patch_keeps_the_bits_and_saves_list_builds(monkeypatch, limit, patc
     assert np.array_equal(patched.history.overlap_pairs, plain.history.overlap_pairs)
 
 
+def _brute_patch(x: np.ndarray, s, fast: np.ndarray, reach: float) -> list[tuple[int, int]]:
+    """Every non-related pair (both orders, sorted) closer than ``reach`` with a ball of ``fast``, by brute force."""
+    pairs = brute_force_pairs(x, s.box, reach)
+    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
+    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
+    return sorted(zip(i[keep].tolist(), j[keep].tolist()))
+
+
 def test_patch_pairs_are_every_pair_of_a_fast_ball_within_reach():
     """``VerletList.patch_pairs`` against all pairs by brute force: every non-related pair closer than the reach
     with a ball of the given set, in both orders, sorted, no repeats, each with the nearest image's shift."""
@@ -390,10 +398,7 @@ def test_patch_pairs_are_every_pair_of_a_fast_ball_within_reach():
     fast = np.sort(rng.choice(s.n_balls, 40, replace=False)).astype(np.int64)
     reach = 2.0
     pblk, pq, ps = pk._vl.patch_pairs(fast, x, s.box, s.offsets, s.fiber_id, 5, reach, 256)
-    pairs = brute_force_pairs(x, s.box, reach)
-    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
-    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
-    want = sorted(zip(i[keep].tolist(), j[keep].tolist()))
+    want = _brute_patch(x, s, fast, reach)
     assert len(want) > 40
     assert [tuple(v) for v in pq.tolist()] == want
     e = x[pq[:, 0]] - x[pq[:, 1]]
@@ -422,10 +427,7 @@ def test_patch_pairs_of_fast_balls_moved_far_from_their_build_cells():
     x[fast[30:45]] = x[fast[45:60]] + rng.normal(scale=0.8, size=(15, 3))  # fast balls next to fast balls
     reach = 2.0
     pblk, pq, ps = pk._vl.patch_pairs(fast, x, s.box, s.offsets, s.fiber_id, 5, reach, 256)
-    pairs = brute_force_pairs(x, s.box, reach)
-    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
-    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
-    want = sorted(zip(i[keep].tolist(), j[keep].tolist()))
+    want = _brute_patch(x, s, fast, reach)
     both = [(a, b) for a, b in want if a in set(fast.tolist()) and b in set(fast.tolist())]
     assert len(both) >= 10  # pairs of two fast balls, which no build cell search finds
     assert [tuple(v) for v in pq.tolist()] == want
@@ -438,10 +440,7 @@ def test_patch_pairs_of_fast_balls_moved_far_from_their_build_cells():
     x[fast[:20]] = s.x[fast[:20]]  # some fast balls back near their build cells: found by the grid search
     moved2 = ((x[fast] - pk._x_build[fast].astype(np.float64)) ** 2).sum(axis=1)
     assert np.sum(moved2 <= pk._near2) == 20
-    pairs = brute_force_pairs(x, s.box, reach)
-    i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
-    keep = ~((s.fiber_id[i] == s.fiber_id[j]) & (np.abs(i - j) <= 5)) & (np.isin(i, fast) | np.isin(j, fast))
-    want = sorted(zip(i[keep].tolist(), j[keep].tolist()))
+    want = _brute_patch(x, s, fast, reach)
     for m2 in (None, moved2):
         _, pq, _ = pk._vl.patch_pairs(fast, x, s.box, s.offsets, s.fiber_id, 5, reach, 256, m2, pk._near2)
         assert [tuple(v) for v in pq.tolist()] == want

@@ -760,9 +760,9 @@ def thread_groups(n_balls: int, threads: int) -> np.ndarray:
     ``table1-beta1``'s 2100 balls, 9 blocks of which the last holds 52, that is 1280 balls against 820.)"""
     nblk = (int(n_balls) + RBLOCK - 1) // RBLOCK
     t = max(1, min(int(threads), nblk))
-    cuts = np.round(np.arange(t + 1) * (float(n_balls) / (t * RBLOCK))).astype(np.int64)
-    cuts[0], cuts[-1] = 0, nblk
-    return np.maximum.accumulate(np.minimum(cuts, nblk))
+    cuts = np.round(np.arange(t + 1) * (float(n_balls) / (t * RBLOCK))).astype(np.int64)  # ascending, <= nblk
+    cuts[-1] = nblk
+    return cuts
 
 
 @njit(nogil=True, cache=True, parallel=True)

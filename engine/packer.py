@@ -414,7 +414,9 @@ class Packer:
                 move(s.x, self._x_new, s.offsets, gain, self._x_build, self._dnew_f)
                 red[forces.P_DNEW] = forces.det_max(self._dnew_f) if self._dnew_f.size else 0.0
             self.skip_steps += skip_base < math.inf
-            self._dslow2 = float(max(red[forces.P_DSLOW], red[forces.P_DNEW]) if gain > 0.0 else red[forces.P_DSLOW])
+            # the next step's bound on the slow balls' moves: without a patch every ball is slow (half2 was inf),
+            # and the collective translation may have moved them on since the kernel
+            self._dslow2 = float(red[forces.P_DSLOW] if patching else red[forces.P_DNEW])
             self._next_patch(red, patching, softshell, related_path)
             self._vl_fresh = False  # the caller moves the centres to x_new
             return red

@@ -63,17 +63,32 @@ def run_all(quick: bool, only: list[str] | None, plot: str | None) -> dict[str, 
     return results
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1 (got {v})")
+    return v
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "step":
         ap = argparse.ArgumentParser(prog="python -m benchmarks step", description="time packing steps on a state")
         ap.add_argument("--state", required=True, help="state file (.npz) written by Packer.save / fiberstudio pack")
-        ap.add_argument("--steps", type=int, default=20)
+        ap.add_argument("--steps", type=_positive_int, default=20, help="steps to time (at least 1; default 20)")
         ap.add_argument("--json", action="store_true")
         a = ap.parse_args(argv[1:])
         from benchmarks.bench_engine import run_step_file
+        from engine.errors import ConfigError, StateError
 
-        res = run_step_file(a.state, a.steps)
+        try:
+            res = run_step_file(a.state, a.steps)
+        except (StateError, ConfigError, OSError) as e:  # a bad state file: one line, no traceback
+            print(f"python -m benchmarks step: error: {e}", file=sys.stderr)
+            return 2
         if a.json:
             print(json.dumps(res))
         else:
@@ -86,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="*", help="module names (bench_engine or engine, ...)")
     ap.add_argument("--plot", default=str(DEFAULT_PLOT), help="scaling plot path (full runs; '' for none)")
     a = ap.parse_args(argv)
+    known = modules()
+    unknown = [m for m in a.only or [] if m not in known and f"bench_{m}" not in known]
+    if unknown:
+        names = ", ".join(m[len("bench_"):] for m in known)
+        ap.error(f"--only: no benchmark module {', '.join(map(repr, unknown))} (known: {names})")
     results = run_all(a.quick, a.only, a.plot or None)
     if a.json:
         print(json.dumps(results, indent=2, default=float))

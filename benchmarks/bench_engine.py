@@ -353,8 +353,8 @@ def run_step_file(state: str, steps: int) -> dict[str, float]:
     """Time ``steps`` full packing steps on a saved state (``python -m benchmarks step``)."""
     from engine.packer import Packer
 
+    pk = Packer.load(state)  # a bad file fails before the warm-up's seconds
     _warm_up()
-    pk = Packer.load(state)
     pk.config = pk.config.with_values({"estimators.every": 0})
     pk.end_step_done = False
     if pk.status != "numerical_error":

@@ -31,6 +31,32 @@ def test_step_command_prints_the_documented_json(tmp_path):
     assert res["ns_per_ball_step"] > 0
 
 
+@pytest.mark.parametrize("extra, expect", [
+    (["--state", "{missing}", "--steps", "3"], "file not found"),
+    (["--state", "{corrupt}", "--steps", "3"], "corrupt.npz"),
+    (["--state", "{corrupt}", "--steps", "0"], "--steps: must be at least 1"),
+    (["--state", "{corrupt}", "--steps", "x"], "--steps: not an integer"),
+])
+def test_step_command_refuses_bad_input_in_one_line(tmp_path, extra, expect):
+    """A missing or corrupt state, or a step count below 1: a one-line error and a non-zero exit, no traceback."""
+    (tmp_path / "corrupt.npz").write_bytes(b"PK\x03\x04 not a zip")
+    args = [a.format(missing=tmp_path / "missing.npz", corrupt=tmp_path / "corrupt.npz") for a in extra]
+    out = subprocess.run([sys.executable, "-m", "benchmarks", "step", *args, "--json"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    assert expect in out.stderr
+    assert "Traceback" not in out.stderr
+    assert out.stdout == ""
+
+
+def test_only_refuses_an_unknown_module():
+    out = subprocess.run([sys.executable, "-m", "benchmarks", "--only", "engine", "nosuch", "--json"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "--only: no benchmark module 'nosuch'" in out.stderr and "engine" in out.stderr
+    assert out.stdout == ""
+
+
 def test_protocol_figure_reports_an_accepted_packing():
     """The protocol figure of the README (``orient`` on table1-beta1) is a real, accepted packing."""
     c = protocol_figure("table1-beta1", "orient")

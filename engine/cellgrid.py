@@ -40,6 +40,11 @@ except ImportError:  # pragma: no cover - should numba move it: a de Bruijn sequ
         return _DEBRUIJN64[((v & (~v + np.uint64(1))) * np.uint64(0x03F79D71B4CB0A89)) >> np.uint64(58)]
 
 
+class SpreadError(ValueError):
+    """The unwrapped centres lie too many window periods apart for the list's 8-bit image shifts (centres that
+    ran away: a diverging packing)."""
+
+
 def grid_dims(box: np.ndarray, cutoff: float) -> np.ndarray:
     """Number of cells per axis, each cell at least ``cutoff`` wide.
 
@@ -1207,7 +1212,7 @@ class VerletList:
             todo = np.arange(nch, dtype=np.int64)
             run(todo, *args, bcap, base, lim, False, run_q, run_m, self.rpos, self.rcnt, need, spill)
             if nch and (need == -1).any():
-                raise ValueError("ball centres lie 128 or more periods apart; cannot build the neighbour list")
+                raise SpreadError("ball centres lie 128 or more periods apart; cannot build the neighbour list")
             if nch and (need == -3).any():  # cannot happen: bcap is an upper bound
                 bcap *= 2
                 continue

@@ -178,6 +178,9 @@ def kappa_hats(system: FiberSystem) -> tuple[float, float]:
     return _kappa_from_sums(s1, s2, np.diff(system.offsets) - 1)
 
 
+BETA_LOG_BOUND = 30.0  # |log beta_hat| at most this
+
+
 def beta_loglik(beta: float, u: np.ndarray) -> float:
     """Log-likelihood (up to a constant) of the beta distribution for ``u = cos(theta)``."""
     return len(u) * math.log(beta) - 1.5 * float(np.sum(np.log1p((beta * beta - 1.0) * u * u)))
@@ -187,7 +190,11 @@ def beta_mle(directions: np.ndarray, axis: tuple[float, float, float] = (0.0, 0.
     """Maximum-likelihood beta of axial directions with the known axis (SPEC 4).
 
     Maximises ``n log beta - 3/2 sum log(1 + (beta^2 - 1) u^2)`` over
-    ``log beta`` in [-12, 12] by SciPy's bounded Brent search (``xatol`` 1e-10).
+    ``log beta`` in [-12, 12] by SciPy's bounded Brent search (``xatol`` 1e-10);
+    an optimum near an end of that range is searched again over
+    ``[-BETA_LOG_BOUND, BETA_LOG_BOUND]`` (the config allows beta in [1e-6, 1e6]).
+    Directions all exactly on the axis (or all perpendicular to it) have no finite
+    maximum: the result is then ``exp(-+BETA_LOG_BOUND)``.
     """
     d = np.asarray(directions, dtype=np.float64)
     n = np.linalg.norm(d, axis=1)
@@ -207,6 +214,10 @@ def beta_mle(directions: np.ndarray, axis: tuple[float, float, float] = (0.0, 0.
         return -(m * t - 1.5 * float(add(logs)))
 
     res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
+    if abs(res.x) > 11.5:
+        # at the edge (beta beyond 1e5 or below 1e-5, which the config allows): search a wider range
+        res = minimize_scalar(neg, bounds=(-BETA_LOG_BOUND, BETA_LOG_BOUND), method="bounded",
+                              options={"xatol": 1e-10})
     return float(math.exp(res.x))
 
 

@@ -56,12 +56,13 @@ import numba
 import numpy as np
 
 from engine import collective, forces
-from engine.cellgrid import VerletList, grid_dims
+from engine.cellgrid import SpreadError, VerletList, grid_dims
 from engine.config import FIELDS, Config, check_key
 from engine.errors import ConfigError
 from engine.estimators import ESTIMATOR_KEYS, estimate
 from engine.system import FiberSystem
 
+END_GAP = 1e-6  # the repulsion end step pushes balls this much (relative) beyond touching, so none overlaps
 STATUSES = ("running", "converged", "not_converged", "overlap_too_large", "numerical_error", "random_walk")
 HISTORY_COLUMNS = ("step", "repulsion", "recover", "total", "max_overlap", "overlap_pairs")
 RECORD_COLUMNS = ESTIMATOR_KEYS + ("volume_fraction_analytic", "aspect_ratio")
@@ -263,6 +264,8 @@ class Packer:
         self._cot_of = None  # the a_orig array it was made from
         self._abnd = forces.NO_ANGLE_BOUNDS
         self._abnd_of: tuple | None = None  # (as, ae) the angle-bound constants are for
+        self._cut_grow = 1.0  # the factor the current softshell exceeds the configured one by (END_GAP)
+        self.status_reason = ""  # why the status is numerical_error, for the user
 
     def _check_buffers(self) -> None:
         """Re-allocate if the system was swapped for another size; keep ``x`` a C-contiguous float64 array."""
@@ -303,7 +306,9 @@ class Packer:
         if not self._vl_stale and key == self._vl_key and self._vl_offsets is s.offsets:
             return
         self._vl_offsets = s.offsets
-        grid_dims(s.box, cutoff)  # raises if the window is below twice the interaction distance
+        # raises if the window is below twice the interaction distance (the repulsion end step's reach, grown
+        # by END_GAP, is checked as the interaction distance it grew from)
+        grid_dims(s.box, cutoff / self._cut_grow)
         # the run image shifts are exact while every window side exceeds 2 (cutoff + skin)
         skin = min(SKIN_FRACTION * cutoff, max(0.0, 0.499 * float(s.box.min()) - cutoff))
         rl = cutoff + skin
@@ -505,6 +510,7 @@ class Packer:
                 # centres were set to NaN/inf between steps: restore the last good ones and stop
                 self._restore_last_good()
                 self.status = "numerical_error"
+                self.status_reason = "the centres were set to non-finite values between steps"
                 self.seconds += time.perf_counter() - t0
                 return None
         limit = self.stop_limit()
@@ -514,7 +520,16 @@ class Packer:
             self._check_buffers()
             pk = self.config._data["packing"]
             mom = float(pk.get("momentum", 0.0)) if self._have_prev else 0.0
-            red = self._fused_step(pk["softshell"], pk["rho"], pk["orientation_force"], mom)
+            try:
+                red = self._fused_step(pk["softshell"], pk["rho"], pk["orientation_force"], mom)
+            except SpreadError as e:
+                # the centres ran away (a diverging packing: e.g. a large translation_gain or momentum); the
+                # last step's centres stay
+                self.status = "numerical_error"
+                self.status_reason = (f"{e} (the packing diverged: lower packing.translation_gain, "
+                                      "packing.momentum or packing.max_step)")
+                self._vl_stale = True
+                break
             rep = float(red[forces.P_REP])
             recv = float(red[forces.P_REC])
             tot = float(red[forces.P_TOT])
@@ -522,6 +537,7 @@ class Packer:
             cnt = int(red[forces.P_OVCNT])
             if red[forces.P_BAD] != 0.0 or not (math.isfinite(rep) and math.isfinite(recv) and math.isfinite(tot)):
                 self.status = "numerical_error"
+                self.status_reason = "a packing step gave non-finite forces or radii"
                 break
             s.x, self._x_new = self._x_new, s.x
             self._have_prev = True
@@ -665,9 +681,14 @@ class Packer:
                 mo, _cnt = self.overlap_now()
                 if mo <= 0.0:
                     break
-                red = self._fused_step(sft * (1.0 + 1e-6), 0.0, 0.0)
+                self._cut_grow = 1.0 + END_GAP
+                try:
+                    red = self._fused_step(sft * (1.0 + END_GAP), 0.0, 0.0)
+                finally:
+                    self._cut_grow = 1.0
                 if red[forces.P_BAD] != 0.0:
                     self.status = "numerical_error"
+                    self.status_reason = "the repulsion end step gave non-finite centres"
                     break
                 s.x, self._x_new = self._x_new, s.x
                 self._have_prev = False

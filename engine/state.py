@@ -132,10 +132,33 @@ def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str,
             raise StateError(str(p), f"corrupt metadata ({e})") from None
         if not isinstance(meta, dict):
             raise StateError(str(p), "corrupt metadata (not a JSON object)")
+        _check_meta(p, meta)
     skip = set(REQUIRED) | {"mu", "mu0", "d_orig", "a_orig", "meta_json", "format_version"}
     arrays = {k: v for k, v in files.items() if k not in skip}
     _check_history(p, arrays)
     return system, meta, arrays
+
+
+def _check_meta(p: Path, meta: dict[str, Any]) -> None:
+    """The metadata fields a packer resumes from, when present, must have their types (``Packer.state_meta``)."""
+    from engine.packer import STATUSES
+
+    def is_int(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    checks = {
+        "step": (lambda v: is_int(v) and v >= 0, "a whole number >= 0"),
+        "seed": (lambda v: is_int(v) and 0 <= v < 2**63, "a whole number in [0, 2^63)"),
+        "status": (lambda v: v in STATUSES, f"one of {', '.join(STATUSES)}"),
+        "converged": (lambda v: isinstance(v, bool), "true or false"),
+        "end_step_done": (lambda v: isinstance(v, bool), "true or false"),
+        "seconds": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < float("inf"),
+                    "a number >= 0"),
+        "config_toml": (lambda v: isinstance(v, str), "a string"),
+    }
+    for key, (ok, what) in checks.items():
+        if key in meta and not ok(meta[key]):
+            raise StateError(str(p), f"corrupt metadata: {key} must be {what} (got {meta[key]!r})")
 
 
 def _check_history(p: Path, arrays: dict[str, np.ndarray]) -> None:

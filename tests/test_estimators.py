@@ -256,6 +256,8 @@ def reference_beta(directions, axis=(0.0, 0.0, 1.0)):
         return -(len(u2) * t - 1.5 * float(np.sum(np.log1p((math.exp(2.0 * t) - 1.0) * u2))))
 
     res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
+    if abs(res.x) > 11.5:  # at the edge: the wider search over log beta in [-30, 30]
+        res = minimize_scalar(neg, bounds=(-30.0, 30.0), method="bounded", options={"xatol": 1e-10})
     return float(math.exp(res.x))
 
 
@@ -335,3 +337,13 @@ def test_overlap_stats_equal_overlap_pairs_any_threads(softshell, related_path):
             assert overlap_stats(s, softshell, related_path) == (float(ov.max()), int(ov.size))
     finally:
         numba.set_num_threads(old)
+
+
+@pytest.mark.parametrize("beta", [1e-6, 1e-5, 2e5, 1e6])
+def test_beta_mle_reaches_the_ends_of_the_config_range(beta):
+    """The config allows beta in (0, 1e6]; the search used to stop at exp(+-12) (6.1e-6 .. 1.63e5), so these
+    came back capped. 4000 directions: the MLE's relative sd is about sqrt(2 / n) ~ 2 %."""
+    from engine.sampling import beta_orientations
+
+    d = beta_orientations(np.random.default_rng(11), 4000, beta, (0.0, 0.0, 1.0))
+    assert abs(math.log(beta_mle(d, (0.0, 0.0, 1.0)) / beta)) < 0.1

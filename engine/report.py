@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from engine import distributions
@@ -93,15 +95,33 @@ def build_report(packer: Packer, initial: dict | None = None, seconds: float | N
             "recover_after_end_step": packer.end_recover_strength if packer.end_step_done else None,
         },
     }
+    reason = getattr(packer, "status_reason", "")
+    if reason and packer.status == "numerical_error":
+        rep["status_reason"] = reason  # why the packing stopped (a diverging run, non-finite values)
     return _clean(rep)
+
+
+def _atomic(path: str | Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` for a temporary name next to ``path``, then rename it to ``path``.
+
+    If anything fails (a full disk, a read-only folder, an interrupt) the temporary file is removed and the
+    error is raised; ``path`` itself is then untouched.
+    """
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def write_json(obj: dict, path: str | Path) -> None:
     """Write JSON atomically."""
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
-    os.replace(tmp, p)
+    text = json.dumps(obj, indent=2, sort_keys=False) + "\n"
+    _atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_history_csv(packer: Packer, path: str | Path) -> None:
@@ -113,20 +133,21 @@ def write_history_csv(packer: Packer, path: str | Path) -> None:
     estimators are those of the final state (as ``report.json``'s ``final``), while its force and overlap
     columns stay those the last packing step logged, before the end step.
     """
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
     cols = list(HISTORY_COLUMNS) + list(RECORD_COLUMNS)
     rows = packer.history.rows()
     recs = {r["step"]: r for r in packer.history.records}
     have = {r["step"] for r in rows}
     extra = [s for s in recs if s not in have]  # e.g. step 0 and the end-step record
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(cols)
-        out_rows = [{"step": s, **{k: recs[s].get(k, math.nan) for k in RECORD_COLUMNS}} for s in extra]
-        out_rows += rows
-        out_rows.sort(key=lambda r: r["step"])
-        for r in out_rows:
-            w.writerow(["" if (isinstance(r.get(c), float) and math.isnan(r.get(c))) or r.get(c) is None
-                        else r.get(c) for c in cols])
-    os.replace(tmp, p)
+    out_rows = [{"step": s, **{k: recs[s].get(k, math.nan) for k in RECORD_COLUMNS}} for s in extra]
+    out_rows += rows
+    out_rows.sort(key=lambda r: r["step"])
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(cols)
+            for r in out_rows:
+                w.writerow(["" if (isinstance(r.get(c), float) and math.isnan(r.get(c))) or r.get(c) is None
+                            else r.get(c) for c in cols])
+
+    _atomic(path, write)

@@ -2,8 +2,8 @@
 
 Subcommands: ``presets``, ``pack``, ``render``, ``export``, ``gui``,
 ``reproduce``, ``sweep``. Bad input (a bad key or value, a missing or corrupt
-file) prints one line ``error: <key>: <reason>`` and exits with code 2; a
-packing that did not converge (or whose overlap stayed too large) exits
+file, an output that cannot be written) prints one line ``error: <key>: <reason>``
+and exits with code 2; a packing that did not converge (or whose overlap stayed too large) exits
 with 3 after writing its outputs.
 """
 
@@ -122,6 +122,8 @@ def _print_report(rep: dict, out) -> None:
         print(f"{k:<16}{f(q.get(k)):>12}{f(i.get(k)):>12}{f(fi.get(k)):>12}")
     print(f"max overlap {f(fi.get('max_overlap'))} ({fi.get('overlap_pairs')} pairs), "
           f"aspect ratio {f(fi.get('aspect_ratio'))}")
+    if rep.get("status_reason"):
+        print(f"reason: {rep['status_reason']}")
     if rep["status"] == "overlap_too_large":
         # the paper's stop limit counts fibers, not overlapping balls: dilute or short-fiber systems meet it early
         print("hint: the stop rule (total force below packing.stop_factor x window side x fibers) was met with "
@@ -185,6 +187,10 @@ def main(argv: list[str] | None = None) -> int:
         value = getattr(e, "value", None)
         extra = f" (got {value!r})" if value is not None and not isinstance(e, UsageError) else ""
         print(f"error: {key}: {reason}{extra}".replace("\n", " "), file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as e:  # an unwritable or full output (the pack job reports its own as ConfigError)
+        where = e.filename if e.filename is not None else "io"
+        print(f"error: {where}: {e.strerror or e}".replace("\n", " "), file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -10,7 +10,9 @@ checkpoints ``checkpoint.npz`` (the state every N steps, written atomically).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
 import time
 from collections import deque
@@ -26,6 +28,10 @@ from engine.report import build_report, write_history_csv, write_json
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3
 CHECKPOINT = "checkpoint.npz"
+SNAPSHOT = "snapshot.png"
+# every snapshot/export file name pack itself writes; stale ones not written by a run are removed by it
+OPTIONAL_OUTPUTS = (SNAPSHOT, "fibers.vtp", "fibers.stl", "fibers.ply", "fibers.tif", "fibers.vti", "fibers.raw",
+                    "fibers.raw.json")
 
 
 def exit_code(status: str) -> int:
@@ -95,6 +101,62 @@ def prepare_out(out: str | Path) -> Path:
     return p
 
 
+def _export_names(fmt: str) -> tuple[str, ...]:
+    name = f"fibers.{'tif' if fmt == 'tiff' else fmt}"
+    return (name, name + ".json") if fmt == "raw" else (name,)
+
+
+def _output_names(*, config: bool, checkpoint: bool, snapshot: bool, exports: tuple[str, ...]) -> list[str]:
+    names = (["config.toml"] if config else []) + ["state.npz", "report.json", "history.csv"]
+    names += [CHECKPOINT] if checkpoint else []
+    names += [SNAPSHOT] if snapshot else []
+    for fmt in exports:
+        names += _export_names(fmt)
+    return names
+
+
+def check_outputs(outp: Path, names: list[str]) -> None:
+    """Fail early, before any work, if the folder or one of the output files cannot be written.
+
+    Raises
+    ------
+    ConfigError
+        Keyed by the path: an output name that is an existing directory, or a folder that refuses a new file.
+    """
+    for name in names:
+        p = outp / name
+        if p.is_dir():
+            raise ConfigError(str(p), None, "is a directory, cannot write the output file")
+    probe = outp / f".pack.{os.getpid()}.probe.tmp"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.close(fd)
+    except OSError as e:
+        raise ConfigError(str(outp), None, f"cannot write in the output folder: {e.strerror or e}") from None
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+
+
+def _drop_tmp(path: Path) -> None:
+    """Remove the temporary files this process may have left next to ``path`` by a failed atomic write."""
+    for tmp in (path.with_name(f".{path.name}.{os.getpid()}.tmp"), path.with_name(path.name + ".tmp")):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
+def _write(path: Path, write: Callable[[], None]) -> None:
+    """Run an (atomic) write of ``path``; an OSError becomes ``ConfigError(path, strerror)``, without a tmp file."""
+    try:
+        write()
+    except OSError as e:
+        _drop_tmp(path)
+        raise ConfigError(str(path), None, e.strerror or str(e)) from None
+    except BaseException:
+        _drop_tmp(path)
+        raise
+
+
 def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpoint_every: int = 0,
              resume: bool = False, snapshot: bool = True, exports: tuple[str, ...] = (),
              on_step: Callable | None = None) -> PackResult:
@@ -119,12 +181,17 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
     on_step : callable, optional
         Extra callback ``(packer, record)``.
     """
-    outp = prepare_out(out)
+    outp = Path(out)
+    if resume and not (outp / "config.toml").exists():  # before creating anything
+        raise ConfigError("resume", str(outp), "no config.toml in this folder; nothing to resume")
+    outp = prepare_out(outp)
     t_start = time.perf_counter()
+    # nothing in OUT is touched before every output is known to be writable, and (for a fresh run) before
+    # the random walk succeeded: a bad config never costs an old run its config.toml or checkpoint
+    check_outputs(outp, _output_names(config=not resume, checkpoint=bool(checkpoint_every), snapshot=snapshot,
+                                      exports=exports))
     if resume:
         ck = outp / CHECKPOINT
-        if not (outp / "config.toml").exists():
-            raise ConfigError("resume", str(outp), "no config.toml in this folder; nothing to resume")
         cfg = load_toml(outp / "config.toml")
         for stale in outp.glob(f".{CHECKPOINT}.*.tmp"):  # left by a kill during a checkpoint write
             stale.unlink(missing_ok=True)
@@ -136,10 +203,12 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
             packer = Packer(system, cfg)
     else:
         assert cfg is not None
-        (outp / CHECKPOINT).unlink(missing_ok=True)  # never resume a new config from an old run's checkpoint
-        save_toml(cfg, outp / "config.toml")
         system = random_walk(cfg)
         packer = Packer(system, cfg)
+        ck = outp / CHECKPOINT
+        # never resume a new config from an old run's checkpoint
+        _write(ck, lambda: ck.unlink(missing_ok=True))
+        _write(outp / "config.toml", lambda: save_toml(cfg, outp / "config.toml"))
     initial = dict(packer.history.records[0]) if packer.history.records else None
     prog = Progress(packer, quiet)
     last_ck = [packer.step_count]
@@ -147,30 +216,55 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
     def callback(pk: Packer, rec) -> None:
         prog(pk, rec)
         if checkpoint_every and pk.step_count - last_ck[0] >= checkpoint_every:
-            pk.save(str(outp / CHECKPOINT))
+            _write(outp / CHECKPOINT, lambda: pk.save(str(outp / CHECKPOINT)))
             last_ck[0] = pk.step_count
         if on_step is not None:
             on_step(pk, rec)
 
+    end_error: Exception | None = None
     try:
         if cfg.packing.max_steps == 0:
             packer.status = "random_walk"
         elif packer.status == "running" or (packer.status == "converged" and not packer.end_step_done):
             if not packer.converged:
                 packer.run(callback=callback)
-        status = packer.finish()
+        try:
+            status = packer.finish()
+        except (ValueError, RuntimeError, ArithmeticError) as e:  # keep the packing: write it, then report
+            end_error = e
+            status = packer.status
     finally:
         prog.close()
-    packer.save(str(outp / "state.npz"))
+    _write(outp / "state.npz", lambda: packer.save(str(outp / "state.npz")))
     report = build_report(packer, initial=initial, seconds=packer.seconds)
     report["wall_seconds"] = time.perf_counter() - t_start
-    write_json(report, outp / "report.json")
-    write_history_csv(packer, outp / "history.csv")
-    if snapshot:
-        _snapshot(packer, outp / "snapshot.png", quiet)
-    for fmt in exports:
-        _export(packer, outp, fmt)
+    if end_error is not None:
+        report["error"] = _error_text(end_error)
+    _write(outp / "report.json", lambda: write_json(report, outp / "report.json"))
+    _write(outp / "history.csv", lambda: write_history_csv(packer, outp / "history.csv"))
+    written: set[str] = set()
+    if end_error is None:
+        if snapshot and _snapshot(packer, outp / SNAPSHOT, quiet):
+            written.add(SNAPSHOT)
+        for fmt in exports:
+            _export(packer, outp, fmt)
+            written.update(_export_names(fmt))
+    for name in OPTIONAL_OUTPUTS:  # a snapshot or export of an earlier run in this folder shows another state
+        if name not in written:
+            with contextlib.suppress(OSError):
+                (outp / name).unlink(missing_ok=True)
+    if end_error is not None:
+        if isinstance(end_error, (ConfigError, StateError)):
+            raise end_error
+        raise ConfigError("finish", None, f"{_error_text(end_error)}; the packed state was written to {outp}") \
+            from end_error
     return PackResult(status, report, outp, packer)
+
+
+def _error_text(e: Exception) -> str:
+    if isinstance(e, (ConfigError, StateError)):
+        return f"{e.key}: {e.reason}"
+    return f"{type(e).__name__}: {e}".replace("\n", " ")
 
 
 def _restore_last(packer: Packer) -> None:
@@ -183,16 +277,19 @@ def _restore_last(packer: Packer) -> None:
                                  int(h.overlap_pairs[-1]), bool(packer.converged))
 
 
-def _snapshot(packer: Packer, path: Path, quiet: bool) -> None:
+def _snapshot(packer: Packer, path: Path, quiet: bool) -> bool:
+    """Render ``snapshot.png``; True if written."""
     try:
         from fiberstudio.render import render_system
     except ImportError:
-        return
+        return False
     try:
         render_system(packer.system, str(path), size=(800, 600))
     except Exception as e:  # rendering is a convenience; never lose the packing over it
         if not quiet:
             print(f"warning: snapshot.png not written: {e}", file=sys.stderr)
+        return False
+    return True
 
 
 EXPORT_FORMATS = ("vtp", "stl", "ply", "tiff", "vti", "raw")

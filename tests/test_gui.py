@@ -361,6 +361,24 @@ def test_corrupt_state_and_unconverged_run_show_dialogs(win, qtbot, tmp_path, mo
     qtbot.waitUntil(lambda: label(win, "status_step") == "step 4", timeout=WAIT)
 
 
+def test_a_diverging_packing_stops_with_its_reason_in_a_dialog(win, qtbot):
+    """A collective translation gain far beyond the stable range: the fibers run away until the neighbour list
+    cannot hold them. The run stops with status numerical_error and a dialog that names the keys to lower;
+    the state stays and can be reset."""
+    type_into(qtbot, win, "packing.translation_gain", "100")
+    type_into(qtbot, win, "packing.max_step", "10")
+    generate(qtbot, win)
+    click(qtbot, button(win, "button_run"))
+    qtbot.waitUntil(lambda: bool(win.dialogs), timeout=60_000)
+    assert "diverged" in win.last_error and "packing.translation_gain" in win.last_error
+    qtbot.waitUntil(lambda: label(win, "status_state") == "numerical_error", timeout=WAIT)
+    assert np.isfinite(win.view.points()).all()
+    for d in list(win.dialogs):
+        d.close()
+    click(qtbot, button(win, "button_reset"))
+    qtbot.waitUntil(lambda: steps(win) == 0, timeout=WAIT)
+
+
 def test_run_flag_and_close_during_run(qtbot, monkeypatch):
     """``fiberstudio gui --run``: generate and pack at once; the GUI thread stays live from the moment the
     window is up (the kernel warm-up runs on the worker meanwhile); closing while it runs ends the worker

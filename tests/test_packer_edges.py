@@ -84,3 +84,24 @@ def test_a_state_with_corrupt_metadata_types_is_refused_in_one_line(tmp_path):
         np.savez(path, **files)
         with pytest.raises(StateError, match=f"corrupt metadata: {key} must be"):
             Packer.load(str(path))
+
+
+def test_cli_reports_why_a_diverging_packing_stopped(tmp_path):
+    """``fiberstudio pack`` on a diverging run: exit 3 (not converged), every output written, and the reason in
+    report.json and on the console, with no traceback."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    res = subprocess.run([sys.executable, "-m", "fiberstudio", "pack", "--preset", "table1-beta1", "-o", str(out),
+                          "--quiet", "--no-snapshot", "--set", "packing.translation_gain=100",
+                          "--set", "packing.max_step=10"], capture_output=True, text=True, timeout=300)
+    assert "Traceback" not in res.stderr
+    assert res.returncode != 0 and res.returncode != 2
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "numerical_error"
+    assert "packing.translation_gain" in rep["status_reason"]
+    assert "reason: " in res.stdout and "diverged" in res.stdout
+    for name in ("state.npz", "history.csv", "config.toml"):
+        assert (out / name).is_file()

@@ -601,8 +601,14 @@ class MainWindow(QtWidgets.QMainWindow):
                                 "Raise packing.max_steps and press Run to go on, or apply the End step anyway "
                                 "(the status stays not_converged). Nothing is lost.")
             elif reason == "numerical_error":
-                self.show_error("Numerical error", "A step produced NaN or infinite values and was undone; "
-                                "the packing stopped. Try a smaller packing.max_step.")
+                detail = d.get("detail") or ""
+                if "diverged" in detail:
+                    text = (f"The packing stopped at step {d['step']}: {detail}. The last step's centres are kept; "
+                            "Reset, change the parameters, and run again.")
+                else:
+                    text = ("A step produced NaN or infinite values and was undone; the packing stopped. Try a "
+                            "smaller packing.max_step.")
+                self.show_error("Numerical error", text)
             elif reason == "converged":
                 self._status_msg(f"converged at step {d['step']}")
             elif reason == "paused":

@@ -371,7 +371,7 @@ class PackWorker:
         self._target = None
         self._publish()
         self._post("run_stopped", reason=reason, status=pk.status if pk else "", step=pk.step_count if pk else 0,
-                   kind=self._run_kind)
+                   kind=self._run_kind, detail=getattr(pk, "status_reason", "") if pk else "")
 
     def _chunk(self) -> None:
         pk = self.packer

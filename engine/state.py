@@ -55,11 +55,15 @@ def save_state(path: str | Path, system: FiberSystem, *, meta: dict[str, Any] | 
     for k, v in (arrays or {}).items():
         data[k] = np.asarray(v)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, p)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:  # a full disk, an interrupt: no half-written file left behind, the old one kept
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str, np.ndarray]]:

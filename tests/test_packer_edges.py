@@ -105,3 +105,27 @@ def test_cli_reports_why_a_diverging_packing_stopped(tmp_path):
     assert "reason: " in res.stdout and "diverged" in res.stdout
     for name in ("state.npz", "history.csv", "config.toml"):
         assert (out / name).is_file()
+
+
+def test_a_failed_state_write_keeps_the_old_file_and_leaves_no_tmp(tmp_path, monkeypatch):
+    import errno
+
+    import pytest
+
+    from engine import state as st
+
+    cfg = preset("table1-beta1")
+    pk = Packer(random_walk(cfg), cfg)
+    path = tmp_path / "s.npz"
+    pk.save(str(path))
+    before = path.read_bytes()
+    pk.step(2)
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(st.np, "savez", full)
+    with pytest.raises(OSError):
+        pk.save(str(path))
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.npz"]

@@ -145,7 +145,7 @@ SCHEMA: tuple[Field, ...] = (
           lo=0, hi=100_000_000),
     Field("packing.max_overlap", "float", 0.1,
           "Accept only if the largest overlap is below this fraction of the smallest radius.",
-          unit="x r_min", lo=0.0, hi=10.0),
+          unit="x r_min", lo=0.0, lo_open=True, hi=10.0),
     Field("packing.end_step", "str", "shrink",
           "Final step: shrink radii by half the overlap (paper), repulsion-only rounds, or none.",
           choices=("shrink", "repulsion", "none")),
@@ -400,6 +400,115 @@ def _cross_checks(d: dict) -> None:
                 "window.size", d["window"]["size"],
                 f"side {ax} = {_fmt(w)} is below twice the interaction distance "
                 f"2 x softshell x 2 r_max = {_fmt(2*reach)}")
+    _check_static_ball_count(d)
+    h = d["estimators"]["voxel_size"]
+    if h > 0:  # the same test as voxel.grid_shape, named by its dotted key here
+        for i, ax in enumerate("xyz"):
+            w = d["window"]["size"][i]
+            q = w / h
+            if not math.isfinite(q) or q > 2.0**31:
+                raise ConfigError("estimators.voxel_size", h,
+                                  f"is too small for the window: side {ax} = {_fmt(w)} would have {q:.3g} voxels, "
+                                  "more than 2^31 per axis")
+
+
+# --------------------------------------------------------------------------
+# size of the random walk
+
+MAX_BALLS = 2**31 - 1  # the cell and pair lists index balls with 32-bit integers
+MAX_BALLS_TEXT = "2^31 - 1: the engine indexes balls with 32-bit integers"
+
+
+def balls_per_fiber(length: float, radius: float) -> float:
+    """Balls of one chain of the random walk, ``floor(2 l / r + 0.5) + 1`` (SPEC 2), as a float.
+
+    It is computed in float64 and never overflows: it is ``inf`` (or ``nan`` for ``inf / inf``) where the count
+    would not fit an integer. ``randomwalk.check_ball_count`` is the array version.
+    """
+    q = 2.0 * float(length) / float(radius) + 0.5
+    return float(math.floor(q)) + 1.0 if math.isfinite(q) else q
+
+
+def _count_text(v: float) -> str:
+    if math.isnan(v):
+        return "an undefined (nan) number of"
+    if math.isinf(v):
+        return "infinitely many"
+    if v < 1e15:
+        return f"{int(v):,}"
+    return f"{v:.3g}"
+
+
+def ball_count_key(fib: dict, window, n_fibers: float, per_fiber: float, length: float, radius: float) -> str:
+    """The key to blame for a random walk with too many balls.
+
+    ``per_fiber`` is the ball count of the worst chain (length ``length``, radius ``radius``), ``n_fibers`` the
+    fiber count. When the chain's own count is the larger factor (or alone too large, or not finite) the key is
+    ``fibers.length`` or ``fibers.radius``: the one that is further from the window's scale (a fiber much longer
+    than the window, or a radius tiny against it). Otherwise it is the fiber count: ``fibers.count``, or
+    ``fibers.volume_fraction`` when the count follows from it.
+    """
+    if not (math.isfinite(per_fiber) and per_fiber <= MAX_BALLS and per_fiber < n_fibers):
+        if not _finite(length):
+            return "fibers.length"
+        w = min(float(c) for c in window)
+        with_length = length / w
+        with_radius = w / radius if radius > 0 else math.inf
+        return "fibers.length" if with_length >= with_radius else "fibers.radius"
+    return "fibers.count" if fib.get("count") is not None else "fibers.volume_fraction"
+
+
+def ball_count_reason(total: float, n_fibers: float, per_fiber: float, length: float, radius: float,
+                      limit: int, limit_text: str, radius_name: str = "radius", at_least: bool = False) -> str:
+    """The reason of the ConfigError for a random walk with too many balls (one line).
+
+    ``at_least``: the counts are those of the fibers drawn so far (a ``volume_fraction`` that needs more).
+    """
+    nf = _count_text(n_fibers)
+    need = "at least " if at_least and math.isfinite(total) else ""
+    return (f"the random walk would need {need}{_count_text(total)} balls for {'the first ' if at_least else ''}"
+            f"{nf} fiber{'s' if n_fibers != 1 else ''} "
+            f"(the largest chain, length {length:.6g} and {radius_name} {radius:.6g}, has "
+            f"floor(2 l / r + 0.5) + 1 = {_count_text(per_fiber)} balls); the limit is {limit:,} balls "
+            f"({limit_text}); use a larger radius, shorter or fewer fibers")
+
+
+def _fixed_value(spec: float | dict) -> float | None:
+    if not isinstance(spec, dict):
+        return float(spec)
+    return float(spec["value"]) if spec["dist"] == "fixed" else None
+
+
+def _check_static_ball_count(d: dict) -> None:
+    """Refuse, before any random draw, a fixed length and radius that give more than MAX_BALLS balls.
+
+    Only fixed (non-random) lengths and radii are checked here: the random walk checks the drawn values against
+    the same bound and the machine's memory (``randomwalk.check_ball_count``). With ``volume_fraction`` the fiber
+    count is estimated from below (target volume / one fiber's volume), so nothing valid is refused.
+    """
+    fib = d["fibers"]
+    length = _fixed_value(fib["length"])
+    radius = _fixed_value(fib["radius"])
+    if length is None or radius is None:
+        return
+    if fib["count"] is not None:
+        nf = float(fib["count"])
+    else:
+        vf = float(fib["volume_fraction"])
+        if vf <= 0.0:
+            return
+        vol = math.pi * radius**2 * length + 4.0 / 3.0 * math.pi * radius**3  # randomwalk.fiber_volume
+        target = vf * math.prod(d["window"]["size"])
+        nf = max(1.0, target / vol) if vol > 0 else math.inf
+    if nf <= 0:
+        return
+    per = balls_per_fiber(length, radius)
+    total = nf * per
+    if math.isfinite(total) and total <= MAX_BALLS:
+        return
+    key = ball_count_key(fib, d["window"]["size"], nf, per, length, radius)
+    raise ConfigError(key, _get_dotted(d, key),
+                      ball_count_reason(total, nf, per, length, radius, MAX_BALLS, MAX_BALLS_TEXT))
 
 
 def max_radius_bound(radius: float | dict) -> float:

@@ -17,7 +17,7 @@ from scipy import special
 from scipy.signal import lfilter
 
 from engine import distributions
-from engine.config import Config
+from engine.config import MAX_BALLS, MAX_BALLS_TEXT, Config, ball_count_key, ball_count_reason
 from engine.errors import ConfigError
 from engine.sampling import beta_orientations, pcg64_fill, pcg64_key
 from engine.system import FiberSystem
@@ -38,8 +38,107 @@ def streams(seed: int) -> list[np.random.Generator]:
     return [np.random.Generator(np.random.PCG64(s)) for s in np.random.SeedSequence(seed).spawn(6)]
 
 
-def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:
-    """Per-fiber length and (mean) radius, and so the fiber count."""
+# ----------------------------------------------------------------------------------------------------------------
+# size of the random walk
+
+BYTES_PER_BALL = 200  # peak memory of a packing per ball (README: 194 bytes/ball measured)
+
+
+def available_memory() -> int | None:
+    """``MemAvailable`` of ``/proc/meminfo`` in bytes, or None where it cannot be read (not Linux)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def ball_limit(available: int | None = None, *, read_meminfo: bool = True) -> tuple[int, str]:
+    """The largest ball count a random walk may have, and a text saying where it comes from.
+
+    At most ``MAX_BALLS`` = 2^31 - 1 (32-bit ball indices), and at most the available memory (``available``
+    bytes, else ``MemAvailable`` when ``read_meminfo``) over ``BYTES_PER_BALL``: the system and the packing's
+    lists of that many balls fit the memory. Without a memory figure only the index bound applies.
+    """
+    mem = available if available is not None else (available_memory() if read_meminfo else None)
+    if mem is None:
+        return MAX_BALLS, MAX_BALLS_TEXT
+    by_mem = max(0, int(mem) // BYTES_PER_BALL)
+    if by_mem >= MAX_BALLS:
+        return MAX_BALLS, MAX_BALLS_TEXT
+    return by_mem, (f"the available memory, {mem / 2**30:.3g} GiB, at about {BYTES_PER_BALL} bytes per ball; "
+                    f"never more than {MAX_BALLS_TEXT}")
+
+
+def _quiet() -> np.errstate:
+    """No floating-point warnings: draws of extreme distributions overflow to inf, and are refused after."""
+    return np.errstate(over="ignore", invalid="ignore", divide="ignore")
+
+
+def _as_limit(limit: tuple[int, str] | int | None) -> tuple[int, str]:
+    if limit is None:
+        return ball_limit()
+    if isinstance(limit, tuple):
+        return int(limit[0]), str(limit[1])
+    return int(limit), "as given"
+
+
+def check_ball_count(cfg: Config, lengths: np.ndarray, radii: np.ndarray, *,
+                     limit: tuple[int, str] | int | None = None, radius_name: str = "radius",
+                     at_least: bool = False) -> np.ndarray:
+    """Balls per fiber of the random walk, ``floor(2 l / r + 0.5) + 1`` in float64, checked against a limit.
+
+    Parameters
+    ----------
+    cfg : Config
+        Names the key and value in the error.
+    lengths, radii : ndarray
+        Per-fiber lengths and radii (the drawn ones; the mean radius for ``per_point`` radii).
+    limit : (int, str) or int, optional
+        Largest total ball count, with a text saying why; default :func:`ball_limit`.
+    radius_name : str
+        What ``radii`` are, for the message.
+    at_least : bool
+        The fibers are the first ones drawn of more (``volume_fraction``), for the message.
+
+    Returns
+    -------
+    ndarray (F,) float64
+        The ball count of every fiber; exact integers (below 2^53) when it returns.
+
+    Raises
+    ------
+    ConfigError
+        If a fiber's count is not finite or the total is above the limit; it names ``fibers.length``,
+        ``fibers.radius``, ``fibers.count`` or ``fibers.volume_fraction`` (see ``config.ball_count_key``).
+    """
+    lengths = np.asarray(lengths, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    with np.errstate(all="ignore"):  # overflow to inf is the answer here, not a warning
+        per = np.floor(2.0 * lengths / radii + 0.5) + 1.0
+        total = float(per.sum()) if per.size else 0.0
+    lim, text = _as_limit(limit)
+    if per.size == 0 or (math.isfinite(total) and total <= lim):
+        return per
+    finite = np.isfinite(per)
+    i = int(np.argmax(per)) if finite.all() else int(np.argmin(finite))
+    fib = cfg.fibers
+    fib_d = {"count": fib.count}
+    key = ball_count_key(fib_d, cfg.window.size, float(per.size), float(per[i]), float(lengths[i]), float(radii[i]))
+    raise ConfigError(key, cfg.get(key), ball_count_reason(total, float(per.size), float(per[i]), float(lengths[i]),
+                                                          float(radii[i]), lim, text, radius_name, at_least))
+
+
+def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator],
+                         limit: tuple[int, str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-fiber length and (mean) radius, and so the fiber count.
+
+    With ``volume_fraction``, it stops (ConfigError, see :func:`check_ball_count`) as soon as the fibers drawn
+    so far need more balls than ``limit`` allows.
+    """
     fib = cfg.fibers
     mode = fib.radius_mode
     rspec = fib.radius
@@ -55,19 +154,29 @@ def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator]) -> tuple[
         n = int(fib.count)
         return distributions.sample(fib.length, rngs[STREAM_LENGTH], n), radii(n)
     target = float(fib.volume_fraction) * float(np.prod(cfg.window.size))
+    lim = _as_limit(limit)
     ls, rs = [], []
     total = 0.0
+    balls = 0.0
     while total < target:
         lc = distributions.sample(fib.length, rngs[STREAM_LENGTH], _CHUNK)
         rc = radii(_CHUNK)
-        vc = np.cumsum(fiber_volume(lc, rc)) + total
+        with np.errstate(over="ignore", under="ignore"):  # a tiny radius: a zero volume, caught below
+            vc = np.cumsum(fiber_volume(lc, rc)) + total
         k = int(np.searchsorted(vc, target, side="left"))
-        if k < _CHUNK:
-            ls.append(lc[: k + 1])
-            rs.append(rc[: k + 1])
-            break
+        last = k < _CHUNK
+        if last:
+            lc = lc[: k + 1]
+            rc = rc[: k + 1]
         ls.append(lc)
         rs.append(rc)
+        with np.errstate(all="ignore"):
+            balls += float(np.sum(np.floor(2.0 * lc / rc + 0.5) + 1.0))
+        if not balls <= lim[0]:  # nan too
+            check_ball_count(cfg, np.concatenate(ls), np.concatenate(rs), limit=lim, at_least=not last,
+                             radius_name="mean radius" if mode == "per_point" else "radius")
+        if last:
+            break
         total = float(vc[-1])
         if sum(len(a) for a in ls) > 50_000_000:
             raise ConfigError("fibers.volume_fraction", fib.volume_fraction, "needs more than 5e7 fibers")
@@ -76,17 +185,24 @@ def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator]) -> tuple[
     return np.concatenate(ls), np.concatenate(rs)
 
 
-def _per_point_radii(cfg: Config, lengths: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+def _per_point_radii(cfg: Config, lengths: np.ndarray, rng: np.random.Generator,
+                     limit: tuple[int, str] | int | None = None) -> list[np.ndarray]:
     """Smooth radius sequences: a Gaussian copula of an AR(1) process on each chain.
 
     The marginal of every ball radius is the configured radius distribution;
     neighbours along the chain are correlated with correlation length
     ``radius_correlation`` mean radii.
+
+    A ConfigError (key ``fibers.radius``) stops it once the chains need more than ``limit`` balls in all, or
+    one chain's draw needed more than ``limit`` balls (its next, doubled draw would exceed twice the limit).
+    Call it after :func:`check_ball_count` of the lengths and the mean radius, which bounds the first draws.
     """
     spec = cfg.fibers.radius
     rmean = distributions.mean(spec)
     a = math.exp(-0.5 / cfg.fibers.radius_correlation)  # step r/2 over correlation length c * r
+    lim, text = _as_limit(limit)
     out = []
+    balls = 0
     for length in lengths:
         n = int(2.0 * length / rmean * 1.5) + 8
         while True:
@@ -99,7 +215,18 @@ def _per_point_radii(cfg: Config, lengths: np.ndarray, rng: np.random.Generator)
             k = int(np.searchsorted(steps - r[1:] * 0.25, length, side="left"))
             if k < n - 1:
                 out.append(r[: k + 1])
+                balls += k + 1
+                if balls > lim:
+                    raise ConfigError("fibers.radius", cfg.get("fibers.radius"),
+                                      f"the random walk would need at least {balls:,} balls for the drawn "
+                                      f"per_point radii of {len(lengths):,} fibers (mean radius {rmean:.6g}); "
+                                      f"the limit is {lim:,} balls ({text})")
                 break
+            if n - 1 > lim - balls:
+                raise ConfigError("fibers.radius", cfg.get("fibers.radius"),
+                                  f"the random walk would need more than {balls + n - 1:,} balls: a chain of "
+                                  f"length {float(length):.6g} needed more than {n - 1:,} balls for its drawn "
+                                  f"per_point radii (mean radius {rmean:.6g}); the limit is {lim:,} balls ({text})")
             n *= 2
     return out
 
@@ -477,25 +604,37 @@ def random_walk(cfg: Config) -> FiberSystem:
     ------
     ConfigError
         If the realized radii make the window smaller than twice the
-        interaction distance.
+        interaction distance, or the drawn lengths and radii need more balls
+        than :func:`ball_limit` allows (see :func:`check_ball_count`).
     """
     rngs = streams(cfg.seed)
     box = np.asarray(cfg.window.size, dtype=np.float64)
-    lengths, rfib = _fiber_lengths_radii(cfg, rngs)
+    limit = ball_limit()
+    # extreme distributions overflow to inf (or give nan): the checks below refuse those, without warnings
+    with _quiet():
+        lengths, rfib = _fiber_lengths_radii(cfg, rngs, limit)
     nf = len(lengths)
     mode = cfg.fibers.radius_mode
+    # every allocation below is bounded: the ball count is checked (in float64) before it
     if mode == "per_point":
-        seqs = _per_point_radii(cfg, lengths, rngs[STREAM_RPOINT])
+        check_ball_count(cfg, lengths, rfib, limit=limit, radius_name="mean radius")  # rfib: the mean radius
+        with _quiet():
+            seqs = _per_point_radii(cfg, lengths, rngs[STREAM_RPOINT], limit)
         counts = np.array([len(s) for s in seqs], dtype=np.int64)
         r = np.concatenate(seqs) if seqs else np.zeros(0)
         r_max = float(r.max()) if len(r) else 0.0
     else:
-        counts = np.floor(2.0 * lengths / rfib + 0.5).astype(np.int64) + 1
+        counts = check_ball_count(cfg, lengths, rfib, limit=limit).astype(np.int64)
         r = None  # filled by the walk kernel: rfib repeated counts times
         r_max = float(rfib.max()) if nf else 0.0  # every fiber has >= 1 ball
     offsets = np.zeros(nf + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     n = int(offsets[-1])
+    rdrawn = rfib if r is None else r
+    if len(rdrawn) and not np.isfinite(rdrawn).all():
+        bad = float(rdrawn[~np.isfinite(rdrawn)][0])
+        raise ConfigError("fibers.radius", cfg.get("fibers.radius"),
+                          f"gave a radius of {bad} (beyond the float range): the distribution is too extreme")
     if n > 0:
         reach = cfg.packing.softshell * 2.0 * r_max  # the interaction distance (SPEC 3.1)
         if np.any(box < 2.0 * reach):

@@ -46,7 +46,7 @@ from numba.extending import intrinsic
 
 from engine.errors import ConfigError
 
-__all__ = ["covered_voxels", "grid_shape", "voxelize", "volume_fraction"]
+__all__ = ["available_memory", "check_image_memory", "covered_voxels", "grid_shape", "voxelize", "volume_fraction"]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -114,6 +114,61 @@ def grid_shape(
         n = tuple(int(s) for s in items)
     h = tuple(float(b[i] / n[i]) for i in range(3))
     return (n[0], n[1], n[2]), (h[0], h[1], h[2])
+
+
+#: memory assumed available for an image where it cannot be read (no /proc/meminfo): 16 GiB
+MEMORY_CAP = 2**34
+
+
+def available_memory() -> int:
+    """Bytes a new allocation may take: ``MemAvailable`` of ``/proc/meminfo`` (and at most what the cgroup v2
+    memory limit leaves) on Linux, else `MEMORY_CAP`."""
+    avail = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        avail = None
+    if avail is None:
+        return MEMORY_CAP
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            top = fh.read().strip()
+        if top != "max":
+            with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+                used = int(fh.read().strip())
+            avail = min(avail, max(0, int(top) - used))
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def _gib(n: int) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n / 2**10:.1f} KiB"
+
+
+def check_image_memory(n, itemsize: int, *, key: str = "shape", value: object = None,
+                       hint: str = "fewer voxels") -> int:
+    """Bytes of an image of ``n = (nx, ny, nz)`` voxels of ``itemsize`` bytes, or a ConfigError if that is more
+    than `available_memory` (checked before the image is allocated).
+
+    ``key``/``value`` name the option that set the grid (``"shape"`` or ``"voxel_size"``), ``hint`` says how to
+    ask for less.
+    """
+    nx, ny, nz = (int(v) for v in n)
+    need = nx * ny * nz * int(itemsize)
+    avail = available_memory()
+    if need > avail:
+        raise ConfigError(key, value, f"the {nx}x{ny}x{nz} image ({itemsize} byte{'s' if itemsize > 1 else ''} per "
+                          f"voxel) would need {_gib(need)}, more than the {_gib(avail)} of memory available; "
+                          f"{hint}")
+    return need
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -892,10 +947,14 @@ def voxelize(
     Raises
     ------
     ConfigError
-        Bad ``voxel_size``, ``shape`` or ``box`` (see `grid_shape`).
+        Bad ``voxel_size``, ``shape`` or ``box`` (see `grid_shape`), or an image larger than the memory available
+        (`check_image_memory`).
     ValueError
         Arrays of the wrong shape, non-finite values, negative radii or bad labels.
     """
+    key, value = ("shape", shape) if shape is not None else ("voxel_size", voxel_size)
+    n0, _h = grid_shape(box, voxel_size=voxel_size, shape=shape)
+    check_image_memory(n0, 1 if labels is None else 2, key=key, value=value)  # before any work: uint8, uint16 at least
     (nx, ny, nz), args = _prepare(x, r, box, voxel_size, shape)
     if labels is None:
         out = np.zeros((nz, ny, nx), dtype=np.uint8)
@@ -913,6 +972,8 @@ def voxelize(
     if top >= 2**32:
         raise ValueError(f"labels must be < 2^32 - 1, got max {top - 1}")
     dtype = np.uint16 if top < 65536 else np.uint32
+    if dtype == np.uint32:
+        check_image_memory((nx, ny, nz), 4, key=key, value=value)
     lab1 = (lab.astype(np.int64) + 1).astype(dtype)
     out = np.zeros((nz, ny, nx), dtype=dtype)
     starts, ent_ball, ent_k, cx, cy, cz, rr, h, n, half = args

@@ -32,10 +32,12 @@ Tube surfaces
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from numbers import Real
 from pathlib import Path
 from typing import Any
@@ -43,7 +45,9 @@ from typing import Any
 import numpy as np
 import pyvista as pv
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkObject
 from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
+from vtkmodules.vtkCommonMisc import vtkErrorCode
 from vtkmodules.vtkFiltersCore import vtkAppendPolyData, vtkStaticCleanPolyData, vtkTriangleFilter
 from vtkmodules.vtkIOGeometry import vtkSTLWriter
 from vtkmodules.vtkIOPLY import vtkPLYWriter
@@ -53,7 +57,7 @@ from engine.errors import ConfigError
 from engine.system import FiberSystem
 from fiberstudio.scene import PALETTE, check_mode, polylines, tube_filter
 
-__all__ = ["TUBE_FORMATS", "VOXEL_FORMATS", "export_tubes", "export_voxels", "export_vtp", "tube_mesh",
+__all__ = ["MAX_SIDES", "TUBE_FORMATS", "VOXEL_FORMATS", "export_tubes", "export_voxels", "export_vtp", "tube_mesh",
            "voxel_image"]
 
 TUBE_FORMATS = ("stl", "ply")
@@ -64,6 +68,8 @@ _EMPTY = {
            b"property list uchar int vertex_indices\nend_header\n",
 }
 VOXEL_FORMATS = ("tiff", "vti", "raw")
+#: sides of the tubes: a triangle at least; 256 is smooth at any zoom (the mesh grows linearly with it)
+MIN_SIDES, MAX_SIDES = 3, 256
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -91,6 +97,8 @@ def _atomic(path: str | os.PathLike[str], write: Callable[[str], None], suffix: 
     p = _target(path)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp{p.suffix if suffix is None else suffix}")
     try:
+        with open(tmp, "wb"):  # a folder that cannot be written fails here, in Python, not inside a VTK writer
+            pass
         write(str(tmp))
         if not tmp.exists():
             raise OSError(f"the writer produced no file {str(tmp)!r}")
@@ -98,18 +106,43 @@ def _atomic(path: str | os.PathLike[str], write: Callable[[str], None], suffix: 
     except OSError as e:
         raise ConfigError(str(path), str(path), f"cannot write ({e.strerror or e})") from None
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        try:
+            if tmp.is_file() or tmp.is_symlink():
+                tmp.unlink()
+        except OSError:  # the error above is the one to report
+            pass
     return p
+
+
+@contextmanager
+def _vtk_quiet() -> Iterator[None]:
+    """No VTK error or warning output (its log lines and pyvista's copies) inside; the caller reports failures."""
+    prev = vtkObject.GetGlobalWarningDisplay()
+    vtkObject.GlobalWarningDisplayOff()
+    try:
+        yield
+    finally:
+        vtkObject.SetGlobalWarningDisplay(prev)
+
+
+#: vtkErrorCode -> (errno, reason) of a failed VTK writer
+_VTK_ERRORS = {
+    vtkErrorCode.OutOfDiskSpaceError: (errno.ENOSPC, os.strerror(errno.ENOSPC)),
+    vtkErrorCode.CannotOpenFileError: (errno.EACCES, "cannot open the file"),
+    vtkErrorCode.NoFileNameError: (errno.ENOENT, "no file name"),
+}
 
 
 def _vtk_write(writer: Any, data: Any) -> Callable[[str], None]:
     def write(name: str) -> None:
         writer.SetFileName(name)
         writer.SetInputData(data)
-        ok = writer.Write()  # 1 on success (None for the image writers, which report by error code)
-        if ok not in (1, None) or writer.GetErrorCode() != 0:
-            raise OSError(f"{writer.GetClassName()} failed (error code {writer.GetErrorCode()})")
+        with _vtk_quiet():  # a failure is one OSError here (one `error:` line), not VTK's own log lines
+            ok = writer.Write()  # 1 on success (None for the image writers, which report by error code)
+        code = writer.GetErrorCode()
+        if ok not in (1, None) or code != 0:
+            num, reason = _VTK_ERRORS.get(code, (errno.EIO, f"error code {code}"))
+            raise OSError(num, f"{reason} ({writer.GetClassName()})")
 
     return write
 
@@ -155,10 +188,12 @@ def tube_mesh(system: FiberSystem, *, wrapped: bool = False, n_sides: int = 12) 
     wrapped : bool, default False
         Cut the chains at the window faces and shift the pieces inside (periodic tiling).
     n_sides : int, default 12
-        Sides of each tube (>= 3).
+        Sides of each tube, in ``[3, 256]``.
     """
-    if isinstance(n_sides, bool) or not isinstance(n_sides, int) or n_sides < 3:
-        raise ConfigError("n_sides", n_sides, "must be an integer >= 3")
+    if isinstance(n_sides, bool) or not isinstance(n_sides, int) or n_sides < MIN_SIDES:
+        raise ConfigError("n_sides", n_sides, f"must be an integer >= {MIN_SIDES}")
+    if n_sides > MAX_SIDES:
+        raise ConfigError("n_sides", n_sides, f"must be an integer in [{MIN_SIDES}, {MAX_SIDES}]")
     lines = polylines(system, "wrapped" if wrapped else "unwrapped", overlap=np.zeros(system.n_balls))
     for name in list(lines.point_data.keys()):
         if name not in ("fiber_id", "radius"):

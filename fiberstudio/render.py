@@ -1,8 +1,9 @@
-"""Off-screen rendering of a fiber system to PNG (no display needed, no Qt).
+"""Off-screen rendering of a fiber system to PNG or JPEG (no display needed, no Qt).
 
 The scene (`fiberstudio.scene.Scene`) is drawn in an off-screen pyvista plotter (VTK picks EGL or OSMesa
 when there is no X display) on a white background with the window outline, lit by one headlight, and the
-frame is written as an 8-bit RGB PNG of exactly the requested size. The camera looks at the window plus
+frame is written as an 8-bit RGB PNG (or, for a ``.jpg``/``.jpeg`` name, a JPEG of quality 95) of exactly
+the requested size. The camera looks at the window plus
 everything displayed: ``iso`` from the (+x, +y, +z) octant with z up, ``x``/``y``/``z`` along the axis
 (from +x, -y and +z).
 """
@@ -21,16 +22,17 @@ if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.env
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 import pyvista as pv  # noqa: E402
-from vtkmodules.util.numpy_support import numpy_to_vtk  # noqa: E402
+from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy  # noqa: E402
 from vtkmodules.vtkCommonDataModel import vtkImageData  # noqa: E402
-from vtkmodules.vtkIOImage import vtkPNGWriter  # noqa: E402
+from vtkmodules.vtkIOImage import vtkJPEGWriter, vtkPNGWriter  # noqa: E402
 
 from engine.errors import ConfigError  # noqa: E402
 from engine.system import FiberSystem  # noqa: E402
-from fiberstudio.export import _atomic, _target, _vtk_write  # noqa: E402
+from fiberstudio.export import _atomic, _target, _vtk_quiet  # noqa: E402
 from fiberstudio.scene import Scene, check_color_by, check_mode, state_values  # noqa: E402
 
-__all__ = ["VIEWS", "check_size", "check_view", "render_image", "render_state", "render_system"]
+__all__ = ["IMAGE_SUFFIXES", "VIEWS", "check_image_path", "check_size", "check_view", "render_image", "render_state",
+           "render_system", "write_image", "write_png"]
 
 #: view name -> (direction from the focal point to the camera, view up)
 VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
@@ -41,6 +43,9 @@ VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] 
 }
 
 MAX_SIZE = 16384
+#: file name suffix (lower case) -> image format of `render_system`
+IMAGE_SUFFIXES = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg"}
+JPEG_QUALITY = 95
 #: above this many balls the renders use 8-sided tubes instead of 12
 AUTO_SIDES_BALLS = 25_000
 
@@ -62,6 +67,16 @@ def check_size(size: Any) -> tuple[int, int]:
     if not ok or not (1 <= int(w) <= MAX_SIZE and 1 <= int(h) <= MAX_SIZE):
         raise ConfigError("size", size, f"must be two integers W H in [1, {MAX_SIZE}]")
     return int(w), int(h)
+
+
+def check_image_path(path: str | os.PathLike[str]) -> str:
+    """The image format (``"png"`` or ``"jpeg"``) of a file name, else ``ConfigError("output", ...)``."""
+    suffix = Path(path).suffix
+    fmt = IMAGE_SUFFIXES.get(suffix.lower())
+    if fmt is None:
+        what = f"unsupported image format {suffix!r}" if suffix else "no image suffix"
+        raise ConfigError("output", str(path), f"{what}; name the file .png, .jpg or .jpeg")
+    return fmt
 
 
 def setup_camera(plotter: Any, scene: Scene, view: str = "iso", parallel: bool = False) -> None:
@@ -112,8 +127,12 @@ def render_image(system: FiberSystem, *, color_by: str = "fiber", mode: str = "u
     return img
 
 
-def write_png(img: np.ndarray, path: str | os.PathLike[str]) -> Path:
-    """Write an (h, w, 3) uint8 image (top row first) as PNG, atomically."""
+def encode_image(img: np.ndarray, fmt: str = "png") -> bytes:
+    """An (h, w, 3) uint8 image (top row first) encoded as PNG or JPEG, in memory.
+
+    Encoding in memory keeps libpng/libjpeg and VTK from printing their own errors when a disk is full: the
+    bytes are written by Python, whose OSError is reported as one line.
+    """
     h, w = img.shape[:2]
     data = vtkImageData()
     data.SetDimensions(w, h, 1)
@@ -121,20 +140,52 @@ def write_png(img: np.ndarray, path: str | os.PathLike[str]) -> Path:
     arr = numpy_to_vtk(flat, deep=True)
     arr.SetName("rgb")
     data.GetPointData().SetScalars(arr)
-    return _atomic(path, _vtk_write(vtkPNGWriter(), data))
+    if fmt == "png":
+        writer = vtkPNGWriter()
+    elif fmt == "jpeg":
+        writer = vtkJPEGWriter()
+        writer.SetQuality(JPEG_QUALITY)
+        writer.ProgressiveOff()
+    else:
+        raise ConfigError("format", fmt, "unknown image format; png or jpeg")
+    writer.WriteToMemoryOn()
+    writer.SetInputData(data)
+    with _vtk_quiet():
+        writer.Write()
+    result = writer.GetResult()
+    if writer.GetErrorCode() != 0 or result is None or result.GetNumberOfTuples() == 0:
+        raise RuntimeError(f"{writer.GetClassName()} could not encode the image (error code {writer.GetErrorCode()})")
+    return vtk_to_numpy(result).tobytes()
+
+
+def write_image(img: np.ndarray, path: str | os.PathLike[str], fmt: str | None = None) -> Path:
+    """Write an (h, w, 3) uint8 image (top row first) atomically, as PNG or JPEG.
+
+    ``fmt`` defaults to the format of the file name: JPEG for ``.jpg``/``.jpeg``, else PNG.
+    """
+    if fmt is None:
+        fmt = IMAGE_SUFFIXES.get(Path(path).suffix.lower(), "png")
+    _target(path)
+    buf = encode_image(img, fmt)
+    return _atomic(path, lambda name: Path(name).write_bytes(buf))
+
+
+def write_png(img: np.ndarray, path: str | os.PathLike[str]) -> Path:
+    """Write an (h, w, 3) uint8 image (top row first) as PNG (JPEG for a ``.jpg``/``.jpeg`` name), atomically."""
+    return write_image(img, path)
 
 
 def render_system(system: FiberSystem, path: str | os.PathLike[str], *, color_by: str = "fiber",
                   mode: str = "unwrapped", size: tuple[int, int] = (1024, 768), view: str = "iso",
                   balls: bool = False, overlap: np.ndarray | None = None, force: np.ndarray | None = None,
                   parallel: bool = False, background: str = "white", n_sides: int | None = None) -> Path:
-    """Render a system off-screen to a PNG file.
+    """Render a system off-screen to a PNG or JPEG file.
 
     Parameters
     ----------
     system : FiberSystem
     path : str or Path
-        Target PNG (written atomically).
+        Target ``.png``, ``.jpg`` or ``.jpeg`` (written atomically; the suffix picks the format).
     color_by : str, default "fiber"
         One of `fiberstudio.scene.COLOR_MODES`.
     mode : {"unwrapped", "wrapped"}
@@ -159,12 +210,14 @@ def render_system(system: FiberSystem, path: str | os.PathLike[str], *, color_by
     Raises
     ------
     ConfigError
-        Bad option (keys ``color_by``, ``mode``, ``view``, ``size``) or unwritable target (key = the path).
+        Bad option (keys ``color_by``, ``mode``, ``view``, ``size``), a file name that is not ``.png``,
+        ``.jpg`` or ``.jpeg`` (key ``output``) or an unwritable target (key = the path).
     """
+    fmt = check_image_path(path)
     _target(path)
     img = render_image(system, color_by=color_by, mode=mode, size=size, view=view, balls=balls,
                        overlap=overlap, force=force, parallel=parallel, background=background, n_sides=n_sides)
-    return write_png(img, path)
+    return write_image(img, path, fmt)
 
 
 def render_state(state_path: str | os.PathLike[str], png_path: str | os.PathLike[str], **kw: Any) -> Path:

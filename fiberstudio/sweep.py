@@ -26,6 +26,7 @@ import itertools
 import json
 import math
 import os
+import re
 import socket
 import sys
 import time
@@ -49,6 +50,9 @@ FINAL_KEYS = ("volume_fraction", "volume_fraction_analytic", "length", "radius",
               "aspect_ratio", "max_overlap", "overlap_pairs")
 RUN_FILES = ("report.json", "state.npz", "history.csv", "checkpoint.npz", "error.txt")
 RESULTS = "results.csv"
+#: most realizations (points x seeds) in one sweep: each is a full packing, and validating one costs ~0.25 ms
+#: and ~7 kB up front, so 10^5 is ~25 s and ~1 GB before the first packing starts
+MAX_REALIZATIONS = 100_000
 
 
 # --------------------------------------------------------------------------
@@ -109,9 +113,25 @@ def loads_sweep(text: str, name: str = "sweep", base_dir: str | Path = ".") -> S
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(name, None, f"invalid TOML: {e}") from None
+    except ValueError as e:  # an integer beyond Python's int-string conversion limit
+        raise ConfigError(name, None, f"invalid TOML: {_long_integer(text) or e}") from None
     sw = parse_sweep(data, base_dir=base_dir)
     sw.text = text
     return sw
+
+
+def _long_integer(text: str) -> str | None:
+    """Where a too-long integer literal is (for the error message), or None if none is found."""
+    limit = sys.get_int_max_str_digits() or 4300
+    m = re.search("[0-9_]{" + str(limit + 1) + ",}", text)
+    if m is None:
+        return None
+    start = text.rfind("\n", 0, m.start()) + 1
+    line = text.count("\n", 0, m.start()) + 1
+    key = text[start:m.start()].split("=", 1)[0].strip() if "=" in text[start:m.start()] else ""
+    digits = sum(c.isdigit() for c in m.group())
+    return (f"line {line}: " + (f"{key} = " if key else "")
+            + f"an integer of {digits} digits (at most {limit} can be read)")
 
 
 def parse_sweep(data: dict, base_dir: str | Path = ".") -> Sweep:
@@ -154,6 +174,7 @@ def parse_sweep(data: dict, base_dir: str | Path = ".") -> Sweep:
     seeds = _seeds(data.get("seeds"), base)
     ck, exports, snapshot = _pack_options(data.get("pack", {}))
     keys = [k for ks, _ in factors for k in ks]
+    _check_count(factors, seeds)  # before building any point: a product of lists can be astronomically long
     sw = Sweep(base=base, keys=keys, points=[], seeds=seeds, checkpoint_every=ck, exports=exports, snapshot=snapshot)
     ids: dict[str, int] = {}
     for i, combo in enumerate(itertools.product(*(vals for _, vals in factors))):
@@ -271,7 +292,10 @@ def _seeds(spec: Any, base: Config) -> list[int]:
         return [int(base.seed)]
     if isinstance(spec, int) and not isinstance(spec, bool):
         if spec < 1:
-            raise ConfigError("seeds", spec, "must be >= 1 (seeds = N runs the seeds 1..N) or a list of seeds")
+            raise ConfigError("seeds", _short(spec), "must be >= 1 (seeds = N runs the seeds 1..N) or a list of seeds")
+        if spec > MAX_REALIZATIONS:
+            raise ConfigError("seeds", _short(spec), f"is too large: a sweep runs at most {MAX_REALIZATIONS} "
+                              "realizations (points x seeds); seeds = N runs the seeds 1..N")
         return list(range(1, spec + 1))
     if isinstance(spec, list) and spec:
         out = []
@@ -283,6 +307,28 @@ def _seeds(spec: Any, base: Config) -> list[int]:
             raise ConfigError("seeds", spec, "holds the same seed twice")
         return out
     raise ConfigError("seeds", spec, "must be a number N >= 1 (the seeds 1..N) or a non-empty list of integers")
+
+
+def _short(v: Any) -> Any:
+    """``v``, or a short description of an integer too long to print in a one-line error."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**30:
+        return f"an integer of {len(str(abs(v)))} digits"
+    return v
+
+
+def _check_count(factors: list[tuple[list[str], list[tuple]]], seeds: list[int]) -> None:
+    """Refuse a sweep of more than `MAX_REALIZATIONS` realizations before any of them is built."""
+    n_points = math.prod(len(vals) for _, vals in factors)
+    total = n_points * len(seeds)
+    if total <= MAX_REALIZATIONS:
+        return
+    if n_points > MAX_REALIZATIONS or len(seeds) == 1:
+        where = ", ".join(f"{ks[0]}: {len(vals)}" if len(ks) == 1 else f"{'+'.join(ks)}: {len(vals)}"
+                          for ks, vals in factors)
+        raise ConfigError("grid", None, f"{n_points} points ({where}) x {len(seeds)} seeds = {total} "
+                          f"realizations; a sweep runs at most {MAX_REALIZATIONS}")
+    raise ConfigError("seeds", len(seeds), f"{n_points} points x {len(seeds)} seeds = {total} realizations; "
+                      f"a sweep runs at most {MAX_REALIZATIONS}")
 
 
 def _pack_options(pack: Any) -> tuple[int, tuple[str, ...], bool]:

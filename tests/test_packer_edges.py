@@ -129,3 +129,16 @@ def test_a_failed_state_write_keeps_the_old_file_and_leaves_no_tmp(tmp_path, mon
         pk.save(str(path))
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.npz"]
+
+
+def test_max_overlap_zero_is_refused_since_no_packing_could_pass():
+    """Acceptance needs the largest overlap strictly below max_overlap x r_min (SPEC 3.6): 0 could never pass,
+    not even with no overlap at all, so it is refused with the key named."""
+    import pytest
+
+    from engine.errors import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        Config({"packing": {"max_overlap": 0.0}})
+    assert e.value.key == "packing.max_overlap"
+    assert Config({"packing": {"max_overlap": 1e-9}}).packing.max_overlap == 1e-9

@@ -25,7 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     o = p.add_argument_group("options")
     o.add_argument("--wrapped", action="store_true",
                    help="cut the chains at the window faces and shift them inside (VTP, STL, PLY)")
-    o.add_argument("--sides", default="12", metavar="N", help="sides of the tubes (default 12)")
+    o.add_argument("--sides", default="12", metavar="N", help="sides of the tubes, 3 to 256 (default 12)")
     o.add_argument("--voxel-size", metavar="h",
                    help="voxel edge (count per axis = round(box / h)); default: smallest radius / 5, "
                    "at most 256^3 voxels (the estimator's grid)")
@@ -60,11 +60,28 @@ def _shape(values: list[str] | None) -> tuple[int, int, int] | None:
     return n[0], n[1], n[2]
 
 
+def _itemsize(system, labels: bool) -> int:
+    """Bytes per voxel of the image `fiberstudio.export.voxel_image` makes (uint8, or uint16/uint32 labels)."""
+    if not labels:
+        return 1
+    top = int(system.fiber_id.max()) + 1 if system.n_balls else 1
+    return 2 if top < 65536 else 4
+
+
+def _grid_option(args: argparse.Namespace) -> dict:
+    """The option that set the voxel grid, for an image too large for the memory."""
+    if args.shape is not None:
+        return {"key": "shape", "value": " ".join(args.shape), "hint": "give a smaller --shape"}
+    if args.voxel_size is not None:
+        return {"key": "voxel_size", "value": args.voxel_size, "hint": "give a larger --voxel-size"}
+    return {"key": "voxel_size", "value": None, "hint": "give a larger --voxel-size or a smaller --shape"}
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate every option first, then write each requested file; returns 0."""
     from engine.estimators import default_voxel_size
     from engine.state import load_state
-    from engine.voxel import grid_shape
+    from engine.voxel import check_image_memory, grid_shape
     from fiberstudio import export as ex
     from fiberstudio.scene import state_values
 
@@ -76,8 +93,8 @@ def run(args: argparse.Namespace) -> int:
         sides = int(args.sides)
     except ValueError:
         sides = -1
-    if sides < 3:
-        raise ConfigError("sides", args.sides, "must be an integer >= 3")
+    if not ex.MIN_SIDES <= sides <= ex.MAX_SIDES:
+        raise ConfigError("sides", args.sides, f"must be an integer in [{ex.MIN_SIDES}, {ex.MAX_SIDES}]")
     voxel_size = _voxel_size(args.voxel_size)
     shape = _shape(args.shape)
     system, _meta, arrays = load_state(args.state)
@@ -86,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("voxel_size", args.voxel_size, "give --voxel-size or --shape, not both")
         if voxel_size is None and shape is None:
             voxel_size = default_voxel_size(system)
-        grid_shape(system.box, voxel_size=voxel_size, shape=shape)  # ConfigError before any work
+        n, _h = grid_shape(system.box, voxel_size=voxel_size, shape=shape)  # ConfigError before any work
+        check_image_memory(n, _itemsize(system, args.labels), **_grid_option(args))  # and before allocating it
     for target in [args.vtp, *tube_outputs.values(), *voxel_outputs.values()]:
         if target:
             ex._target(target)

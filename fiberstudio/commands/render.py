@@ -1,4 +1,7 @@
-"""``fiberstudio render STATE.npz -o FILE.png``: off-screen picture of a saved state (no display needed)."""
+"""``fiberstudio render STATE.npz -o FILE.png``: off-screen picture of a saved state (no display needed).
+
+The suffix of FILE picks the format: ``.png``, or ``.jpg``/``.jpeg`` for JPEG; any other is refused.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +10,15 @@ import sys
 
 from engine.errors import ConfigError, StateError
 
-HELP = "render a state file off-screen to PNG"
+HELP = "render a state file off-screen to PNG (or JPEG)"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``render`` subcommand."""
     p = subparsers.add_parser("render", help=HELP, description=HELP + ". No display is needed.")
     p.add_argument("state", metavar="STATE.npz", help="state file (.npz)")
-    p.add_argument("-o", "--output", metavar="FILE.png", required=True, help="PNG to write")
+    p.add_argument("-o", "--output", metavar="FILE.png", required=True,
+                   help="image to write: .png, or .jpg/.jpeg for JPEG")
     p.add_argument("--color-by", default="fiber", metavar="MODE",
                    help="fiber | orientation | overlap | force | radius (default fiber)")
     p.add_argument("--mode", default="unwrapped", metavar="MODE",
@@ -37,9 +41,10 @@ def _size(values: list[str]) -> tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     """Validate the options, render, and return 0 (bad input raises ConfigError / StateError)."""
-    from fiberstudio.render import check_size, check_view, render_state
+    from fiberstudio.render import check_image_path, check_size, check_view, render_state
     from fiberstudio.scene import check_color_by, check_mode
 
+    check_image_path(args.output)
     check_color_by(args.color_by)
     check_mode(args.mode)
     check_view(args.view)

@@ -6,6 +6,9 @@ import argparse
 import sys
 import time
 
+#: most seeds of ``--seeds N`` (table1 packs every seed once per beta, each run a full packing of minutes)
+MAX_SEEDS = 1000
+
 HELP = "reproduce the paper's Table I and Figs. 1, 6-10 (tables as Markdown/CSV, figures as PNG/SVG)"
 
 
@@ -18,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="one of " + ", ".join(NAMES) + ", all; or 'run' to pack one preset with a protocol")
     p.add_argument("-o", "--out", required=True, help="output folder (OUT/<name>/ is created)")
     p.add_argument("--quick", action="store_true", help="a reduced version (the one the tests run)")
-    p.add_argument("--seeds", type=int, metavar="N", help="table1/fig6: number of seeds (1..N)")
+    p.add_argument("--seeds", type=int, metavar="N", help=f"table1/fig6: number of seeds (1..N, N <= {MAX_SEEDS})")
     p.add_argument("--protocols", metavar="LIST",
                    help="fig7/fig8/fig10: comma-separated protocols (" + ", ".join(PROTOCOLS) + ")")
     p.add_argument("--preset", help="for 'run': the preset to pack")
@@ -32,8 +35,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Validate the options, then reproduce; an output that cannot be written is a one-line error."""
+    try:
+        return _run(args)
+    except OSError as e:
+        raise _output_error(e, args.out) from None
+
+
+def _output_error(e: OSError, out: str) -> Exception:
+    """``error: <path>: <reason>`` for an output file or folder that cannot be written."""
     from engine.errors import ConfigError
-    from fiberstudio.cli import UsageError, _set_threads
+
+    path = e.filename if e.filename is not None else out
+    return ConfigError(str(path), None, f"cannot write ({e.strerror or e})")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from engine.errors import ConfigError
+    from fiberstudio.cli import _set_threads
     from fiberstudio.reproduce import NAMES, module
     from fiberstudio.reproduce.protocols import PROTOCOLS
 
@@ -44,8 +63,9 @@ def run(args: argparse.Namespace) -> int:
         for t in protos:
             if t not in PROTOCOLS:
                 raise ConfigError("protocols", t, "unknown protocol; one of " + ", ".join(PROTOCOLS))
-    if args.seeds is not None and args.seeds < 1:
-        raise UsageError("seeds", f"must be >= 1 (got {args.seeds})")
+    if args.seeds is not None and not 1 <= args.seeds <= MAX_SEEDS:
+        # ConfigError, not cli.UsageError: under `python -m fiberstudio.cli` that class is another copy
+        raise ConfigError("seeds", args.seeds, f"must be in [1, {MAX_SEEDS}] (--seeds N runs the seeds 1..N)")
     if args.name == "run":
         return _run_one(args)
     names = NAMES if args.name == "all" else (args.name,)
@@ -69,13 +89,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_one(args: argparse.Namespace) -> int:
+    from engine.errors import ConfigError
     from engine.presets import preset
-    from fiberstudio.cli import UsageError, _print_report
+    from fiberstudio.cli import _print_report
     from fiberstudio.pack import exit_code
     from fiberstudio.reproduce.protocols import protocol, run_protocol
 
     if not args.preset:
-        raise UsageError("preset", "'reproduce run' needs --preset NAME")
+        raise ConfigError("preset", None, "'reproduce run' needs --preset NAME")
     cfg = preset(args.preset)
     if args.set:
         from engine.config import apply_overrides
@@ -84,6 +105,9 @@ def _run_one(args: argparse.Namespace) -> int:
     if args.seed is not None:
         cfg = cfg.with_values({"seed": args.seed})
     proto = protocol(args.protocol)
+    from pathlib import Path
+
+    Path(args.out).mkdir(parents=True, exist_ok=True)  # an unwritable OUT fails now, not after the packing
     res = run_protocol(cfg, proto, args.out, keep_state=True)
     _print_report(res.report, res.out)
     chk = res.report["independent_check"]

@@ -313,9 +313,10 @@ def test_convergence_criteria():
 
 
 def test_overlap_too_large():
-    cfg = dense_cfg(max_overlap=0.0)  # nothing is good enough
+    cfg = dense_cfg(max_overlap=1e-9)  # no converged packing is that close to hardcore before its end step
     pk = Packer(random_walk(cfg), cfg)
     assert pk.run() == "converged"
+    assert pk.overlap_now()[0] >= 1e-9 * float(pk.system.r.min())
     assert pk.finish() == "overlap_too_large"
 
 

@@ -157,6 +157,32 @@ def _write(path: Path, write: Callable[[], None]) -> None:
         raise
 
 
+def _check_resume_config(cfg: Config, ck: Path) -> None:
+    """The folder's config.toml must agree with the checkpoint's own config in every key that shapes the fibers.
+
+    Packing keys may differ (a run is resumed with more ``packing.max_steps``, say); a changed seed, window or
+    fiber key would pack the checkpoint's fibers under a config that does not describe them.
+
+    Raises
+    ------
+    ConfigError
+        Keyed ``resume``, naming the first differing key and both values.
+    """
+    from engine.config import FIELDS, loads_toml
+    from engine.state import load_state
+
+    _system, meta, _arrays = load_state(ck)
+    if "config_toml" not in meta:
+        return
+    own = loads_toml(meta["config_toml"], name=str(ck))
+    for f in FIELDS.values():
+        if f.shapes_fibers and own.get(f.key) != cfg.get(f.key):
+            raise ConfigError("resume", str(ck.parent),
+                              f"config.toml has {f.key} = {cfg.get(f.key)!r} but the checkpoint was packed with "
+                              f"{own.get(f.key)!r}; this key shapes the fibers: put it back, or start a new run "
+                              "without --resume")
+
+
 def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpoint_every: int = 0,
              resume: bool = False, snapshot: bool = True, exports: tuple[str, ...] = (),
              on_step: Callable | None = None) -> PackResult:
@@ -196,6 +222,7 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
         for stale in outp.glob(f".{CHECKPOINT}.*.tmp"):  # left by a kill during a checkpoint write
             stale.unlink(missing_ok=True)
         if ck.exists():
+            _check_resume_config(cfg, ck)
             packer = Packer.load(str(ck), cfg)
             _restore_last(packer)
         else:

@@ -385,7 +385,7 @@ def realization_state(run_dir: str | Path, cfg: Config) -> str:
     """Where a realization stands: ``done``, ``resume`` or ``fresh``.
 
     ``done``: ``config.toml`` equals ``cfg`` and ``report.json`` (with the same
-    seed and a final status), ``state.npz`` and ``history.csv`` are present.
+    seed, a final status and no ``error``), ``state.npz`` and ``history.csv`` are present.
     ``resume``: same config, not done, and ``checkpoint.npz`` is present.
     ``fresh``: anything else (no folder, another config, no checkpoint).
     """
@@ -397,7 +397,8 @@ def realization_state(run_dir: str | Path, cfg: Config) -> str:
     if old != cfg:
         return "fresh"
     rep = _read_report(rd)
-    if (rep is not None and rep.get("status") in FINISHED and rep.get("seed") == cfg.seed
+    # a report with an ``error`` (its end step failed; the packed state was kept) is not a finished run
+    if (rep is not None and rep.get("status") in FINISHED and rep.get("seed") == cfg.seed and "error" not in rep
             and (rd / "state.npz").exists() and (rd / "history.csv").exists()):
         return "done"
     from fiberstudio.pack import CHECKPOINT

@@ -241,3 +241,25 @@ def test_fresh_run_drops_a_stale_checkpoint(tmp_path, one_thread):
     assert not (out / CHECKPOINT).exists()
     res = run_pack(None, out, resume=True, snapshot=False)
     assert res.report["seed"] == 9 and res.status == "random_walk"
+
+
+def test_resume_refuses_a_config_that_no_longer_describes_the_checkpoint(tmp_path, one_thread):
+    """--resume with a config.toml whose seed, window or fiber keys differ from the checkpoint's own config is
+    refused (the checkpoint's fibers would be packed and reported under a config that does not describe them);
+    packing keys may change (more steps, say), and the run then goes on from the checkpoint."""
+    from engine.errors import ConfigError
+
+    cfg = Config({**TINY_CFG, "packing": {**TINY_CFG.get("packing", {}), "max_steps": 3}})
+    out = tmp_path / "o"
+    first = run_pack(cfg, out, snapshot=False, checkpoint_every=1)
+    assert first.status == "not_converged" and (out / CHECKPOINT).exists()
+    ck_bytes = (out / CHECKPOINT).read_bytes()
+    for key, value in (("seed", 12345), ("fibers.count", int(cfg.get("fibers.count")) + 1)):
+        save_toml(cfg.with_values({key: value}), out / "config.toml")
+        with pytest.raises(ConfigError) as e:
+            run_pack(None, out, resume=True, snapshot=False)
+        assert e.value.key == "resume" and key in e.value.reason
+        assert (out / CHECKPOINT).read_bytes() == ck_bytes
+    save_toml(cfg.with_values({"packing.max_steps": 5}), out / "config.toml")
+    res = run_pack(None, out, resume=True, snapshot=False)
+    assert res.report["steps"] == 5

@@ -227,6 +227,14 @@ def test_run_one_skips_resumes_and_records_errors(tmp_path, one_thread):
     assert row["action"] == "skipped" and (rd / "state.npz").stat().st_mtime_ns == mtime
     # another config in the same folder is not "done": it is redone from scratch
     assert realization_state(rd, _tiny(seed=2)) == "fresh"
+    # nor is a run whose end step failed (pack kept the packed state and put the error in the report)
+    import json
+
+    rep = json.loads((rd / "report.json").read_text())
+    (rd / "report.json").write_text(json.dumps({**rep, "error": "ConfigError: end step"}))
+    assert realization_state(rd, cfg) != "done"
+    (rd / "report.json").write_text(json.dumps(rep))
+    assert realization_state(rd, cfg) == "done"
 
     # an unfinished realization resumes from its checkpoint and ends exactly like the uninterrupted run
     rd2 = tmp_path / "r2"

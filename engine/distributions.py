@@ -83,8 +83,15 @@ def sample(spec: Spec, rng: np.random.Generator, n: int) -> np.ndarray:
 
 def mean(spec: Spec) -> float:
     """Mean of the truncated distribution, by quadrature on the quantile function."""
+    return moment(spec, 1)
+
+
+def moment(spec: Spec, k: int) -> float:
+    """``E[X^k]`` of the truncated distribution, by the same quadrature as `mean` (exact for a fixed value)."""
     name, p = _params(spec)
     if name == "fixed":
-        return float(p["value"])
+        return float(p["value"]) ** k if k != 1 else float(p["value"])
     u = (np.arange(20000) + 0.5) / 20000.0
-    return float(ppf(spec, u).mean())
+    x = ppf(spec, u)
+    with np.errstate(over="ignore"):
+        return float((x if k == 1 else x**k).mean())

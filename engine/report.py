@@ -22,9 +22,10 @@ def requested(cfg: Config) -> dict:
     if fib.volume_fraction is not None:
         vf = float(fib.volume_fraction)
     else:
-        from engine.randomwalk import fiber_volume
-
-        vf = float(fib.count) * float(fiber_volume(distributions.mean(fib.length), distributions.mean(fib.radius)))
+        # the expected spherocylinder volume pi r^2 l + 4/3 pi r^3 of lengths and radii drawn independently:
+        # E[r^2] and E[r^3], not the volume of the mean fiber (which for spread radii is far below it)
+        r2, r3 = distributions.moment(fib.radius, 2), distributions.moment(fib.radius, 3)
+        vf = float(fib.count) * (math.pi * r2 * distributions.mean(fib.length) + 4.0 / 3.0 * math.pi * r3)
         box = cfg.window.size
         vf /= box[0] * box[1] * box[2]
     return {

@@ -347,3 +347,23 @@ def test_beta_mle_reaches_the_ends_of_the_config_range(beta):
 
     d = beta_orientations(np.random.default_rng(11), 4000, beta, (0.0, 0.0, 1.0))
     assert abs(math.log(beta_mle(d, (0.0, 0.0, 1.0)) / beta)) < 0.1
+
+
+def test_requested_volume_fraction_is_the_expected_fiber_volume():
+    """With spread radii, count x E[pi r^2 l + 4/3 pi r^3] / |W| (not the volume of the mean fiber, which was
+    0.452 against 0.591 drawn for the case that found it): it agrees with the drawn fibers' analytic volume
+    fraction within their sampling error, and for fixed sizes it is the spherocylinder formula exactly."""
+    from engine.config import Config
+    from engine.randomwalk import fiber_volume, random_walk
+    from engine.report import requested
+
+    fixed = Config({"window": {"size": 100.0}, "fibers": {"count": 100, "length": 50.0, "radius": 5.0}})
+    assert requested(fixed)["volume_fraction"] == 100 * fiber_volume(50.0, 5.0) / 100.0**3
+    cfg = Config({"seed": 3, "window": {"size": 200.0},
+                  "fibers": {"count": 4000, "length": {"dist": "gamma", "mean": 30, "sd": 20},
+                             "radius": {"dist": "lognormal", "mean": 1.5, "sd": 0.75}, "radius_mode": "per_fiber"}})
+    want = requested(cfg)["volume_fraction"]
+    got = analytic_volume_fraction(random_walk(cfg))
+    assert abs(got / want - 1.0) < 0.06
+    mean_fiber = 4000 * fiber_volume(30.0, 1.5) / 200.0**3
+    assert want > 1.2 * mean_fiber

@@ -11,7 +11,7 @@ class ConfigError(ValueError):
     key : str
         Dotted name of the offending key (``"packing.rho"``), or a file path.
     value : object
-        The value that was given.
+        The value that was given (None: none to show, e.g. for a file path key).
     reason : str
         Why it is refused, including the allowed range where there is one.
     """
@@ -20,7 +20,7 @@ class ConfigError(ValueError):
         self.key = key
         self.value = value
         self.reason = reason
-        super().__init__(f"{key}: {reason} (got {value!r})")
+        super().__init__(f"{key}: {reason}" + ("" if value is None else f" (got {value!r})"))
 
 
 class StateError(ValueError):

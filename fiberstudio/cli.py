@@ -199,4 +199,8 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
-    sys.exit(main())
+    # run the imported module's main, not this __main__ copy's: the commands raise fiberstudio.cli.UsageError,
+    # which this copy's handler would not know as its own
+    from fiberstudio.cli import main as _main
+
+    sys.exit(_main())

@@ -80,11 +80,11 @@ def _target(path: str | os.PathLike[str]) -> Path:
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.exists():
-        raise ConfigError(str(path), str(path), f"cannot write: directory {str(parent)!r} does not exist")
+        raise ConfigError(str(path), None, f"cannot write: directory {str(parent)!r} does not exist")
     if not parent.is_dir():
-        raise ConfigError(str(path), str(path), f"cannot write: {str(parent)!r} is not a directory")
+        raise ConfigError(str(path), None, f"cannot write: {str(parent)!r} is not a directory")
     if p.is_dir():
-        raise ConfigError(str(path), str(path), "cannot write: is a directory")
+        raise ConfigError(str(path), None, "cannot write: is a directory")
     return p
 
 
@@ -104,7 +104,7 @@ def _atomic(path: str | os.PathLike[str], write: Callable[[str], None], suffix: 
             raise OSError(f"the writer produced no file {str(tmp)!r}")
         os.replace(tmp, p)
     except OSError as e:
-        raise ConfigError(str(path), str(path), f"cannot write ({e.strerror or e})") from None
+        raise ConfigError(str(path), None, f"cannot write ({e.strerror or e})") from None
     finally:
         try:
             if tmp.is_file() or tmp.is_symlink():

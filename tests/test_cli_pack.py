@@ -311,3 +311,13 @@ def test_quiet_pack_with_snapshot_prints_nothing_without_a_display(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
     assert (tmp_path / "S" / "snapshot.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("module", ["fiberstudio", "fiberstudio.cli"])
+def test_python_m_entry_points_report_usage_errors_in_one_line(tmp_path, module):
+    """``python -m fiberstudio`` is the command; ``python -m fiberstudio.cli`` used to print a traceback for a
+    usage error (its __main__ copy did not know the imported module's UsageError)."""
+    proc = subprocess.run([sys.executable, "-m", module, "pack", "--preset", "table1-beta1", "-o", str(tmp_path / "o"),
+                           "--threads", "0"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: threads: must be >= 1 (got 0)"

@@ -26,5 +26,16 @@ def warm_kernels():
 
 
 @pytest.fixture
+def one_thread():
+    """Pack with one numba thread (far faster on a shared, loaded machine; results do not depend on it)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(old)
+
+
+@pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)

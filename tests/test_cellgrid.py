@@ -15,13 +15,7 @@ from engine.errors import ConfigError
 from engine.packer import Packer
 from engine.system import FiberSystem
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one numba thread
 
 
 def my_pairs(x, box, cutoff):

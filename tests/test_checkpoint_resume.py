@@ -44,17 +44,6 @@ _SCRIPT = Path(sys.executable).with_name("fiberstudio")
 FIBERSTUDIO = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "fiberstudio.cli"]
 
 
-@pytest.fixture
-def one_thread():
-    """Pack with one numba thread (far faster on a shared, loaded machine; results do not depend on it)."""
-    import numba
-
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
-
-
 def _arrays(path: Path) -> dict[str, np.ndarray]:
     with np.load(path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files if k != "meta_json"}

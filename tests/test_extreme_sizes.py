@@ -31,21 +31,23 @@ def memory_16gib(monkeypatch):
     return 16 * GIB // randomwalk.BYTES_PER_BALL
 
 
-def walk_error(cfg: Config) -> ConfigError:
-    """The ConfigError of random_walk(cfg); any RuntimeWarning on the way fails the test."""
+def _error_of(make, arg) -> ConfigError:
+    """The ConfigError of ``make(arg)``; any RuntimeWarning on the way fails the test."""
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         with pytest.raises(ConfigError) as e:
-            random_walk(cfg)
+            make(arg)
     return e.value
+
+
+def walk_error(cfg: Config) -> ConfigError:
+    """The ConfigError of random_walk(cfg)."""
+    return _error_of(random_walk, cfg)
 
 
 def config_error(data: dict) -> ConfigError:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        with pytest.raises(ConfigError) as e:
-            Config(data)
-    return e.value
+    """The ConfigError of Config(data)."""
+    return _error_of(Config, data)
 
 
 def assert_names_limit(e: ConfigError, key: str, limit: int | None = None) -> None:

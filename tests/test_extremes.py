@@ -13,7 +13,6 @@ import subprocess
 import sys
 import textwrap
 
-import numba
 import numpy as np
 import pytest
 
@@ -24,13 +23,7 @@ from engine.packer import Packer
 from engine.randomwalk import random_walk
 from engine.sampling import beta_orientations, vmf_sample
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one numba thread
 
 
 def cfg_of(fibers=None, window=30.0, **tables):

@@ -43,16 +43,6 @@ OUTPUTS = ("config.toml", "state.npz", "report.json", "history.csv")
 
 
 @pytest.fixture
-def one_thread():
-    import numba
-
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
-
-
-@pytest.fixture
 def tiny_toml(tmp_path) -> Path:
     p = tmp_path / "tiny.toml"
     save_toml(Config(TINY_CFG), p)

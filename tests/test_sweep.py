@@ -200,17 +200,6 @@ def _tiny(seed: int = 1, **packing) -> Config:
                    "packing": packing, "estimators": {"every": 5, "voxel_size": 1.0}})
 
 
-@pytest.fixture
-def one_thread():
-    """Pack in-process with one numba thread (far faster on a shared, loaded machine)."""
-    import numba
-
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
-
-
 def test_run_one_skips_resumes_and_records_errors(tmp_path, one_thread):
     from fiberstudio.pack import CHECKPOINT, run_pack
 

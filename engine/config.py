@@ -410,11 +410,20 @@ def _cross_checks(d: dict) -> None:
                 raise ConfigError("estimators.voxel_size", h,
                                   f"is too small for the window: side {ax} = {_fmt(w)} would have {q:.3g} voxels, "
                                   "more than 2^31 per axis")
+        total = math.prod(max(1.0, round(w / h)) for w in d["window"]["size"])
+        if total > MAX_ESTIMATOR_VOXELS:
+            # every estimator record counts this image (in slabs of bits, no image kept): about a nanosecond a
+            # voxel, so 2^32 voxels take seconds a record and 1e15 would never end
+            raise ConfigError("estimators.voxel_size", h,
+                              f"is too small for the window: the volume-fraction image would have {total:.3g} voxels, "
+                              f"more than {MAX_ESTIMATOR_VOXELS:.3g} (2^32, about 1600^3); leave it 0 for the default "
+                              "(the smallest radius / 5, coarsened to at most 256^3)")
 
 
 # --------------------------------------------------------------------------
 # size of the random walk
 
+MAX_ESTIMATOR_VOXELS = 2**32  # voxels of the estimators' volume-fraction image, at most (a configured voxel_size)
 MAX_BALLS = 2**31 - 1  # the cell and pair lists index balls with 32-bit integers
 MAX_BALLS_TEXT = "2^31 - 1: the engine indexes balls with 32-bit integers"
 
@@ -695,8 +704,12 @@ def save_toml(cfg: Config, path: str | Path) -> None:
     """Write a config as TOML (atomically)."""
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(dumps_toml(cfg), encoding="utf-8")
-    tmp.replace(p)
+    try:
+        tmp.write_text(dumps_toml(cfg), encoding="utf-8")
+        tmp.replace(p)
+    except BaseException:  # a directory in the way, a full disk: no stray tmp file, the old file kept
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 # --------------------------------------------------------------------------

@@ -260,3 +260,21 @@ def test_cli_reports_a_config_error(tmp_path):
         assert "Traceback" not in err and "RuntimeWarning" not in err and "Warning" not in err, err
         if key != "estimators.voxel_size":
             assert "the limit is" in err and "balls" in err, err
+
+
+def test_a_configured_voxel_size_with_too_many_voxels_is_refused():
+    """Every estimator record counts the volume-fraction image at the configured voxel side: 0.001 on a 100^3
+    window is 1e15 voxels, a record that never ends (the GUI's packing thread hung on it). Up to 2^32 voxels
+    are accepted."""
+    e = config_error({"window": {"size": 100.0}, "estimators": {"voxel_size": 0.001}})
+    assert e.key == "estimators.voxel_size" and "1e+15 voxels" in e.reason and "2^32" in e.reason
+    assert Config({"window": {"size": 100.0}, "estimators": {"voxel_size": 0.1}}).estimators.voxel_size == 0.1
+
+
+def test_save_toml_onto_a_directory_leaves_no_tmp_file(tmp_path):
+    from engine.config import save_toml
+
+    (tmp_path / "target").mkdir()
+    with pytest.raises(OSError):
+        save_toml(Config({}), tmp_path / "target")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["target"]

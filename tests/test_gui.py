@@ -257,6 +257,12 @@ def test_invalid_input_marks_field_and_disables_generate(win, qtbot, tmp_path, c
     assert not gen_button.isEnabled()
     type_into(qtbot, win, "fibers.volume_fraction", "0.3")
     assert gen_button.isEnabled() and win.panel.config().fibers.volume_fraction == 0.3
+    # a voxel side so small that every estimator record would count 1e15 voxels (it hung the packing thread)
+    type_into(qtbot, win, "estimators.voxel_size", "0.001")
+    assert "1e+15 voxels" in label(win, "error_estimators.voxel_size")
+    assert not gen_button.isEnabled()
+    type_into(qtbot, win, "estimators.voxel_size", "0")
+    assert gen_button.isEnabled()
 
 
 def test_exports_from_the_menu_load_back(win, qtbot, tmp_path, monkeypatch):

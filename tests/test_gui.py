@@ -307,6 +307,12 @@ def test_exports_from_the_menu_load_back(win, qtbot, tmp_path, monkeypatch):
     assert rep["steps"] == 5 and rep["n_balls"] == pk.system.n_balls and "final" in rep
     rows = list(csv.DictReader((tmp_path / "history.csv").open()))
     assert [int(r["step"]) for r in rows] == list(range(0, 6))
+    # a name typed without a suffix gets the kind's, so that readers (pyvista) know the file
+    target["path"] = str(tmp_path / "nosuffix")
+    actions["export_vtp"].trigger()
+    qtbot.waitUntil(lambda: (tmp_path / "nosuffix.vtp").exists(), timeout=WAIT)
+    assert pv.read(tmp_path / "nosuffix.vtp").n_points == pk.system.n_balls
+    assert not (tmp_path / "nosuffix").exists()
 
     # the saved state opens again (as `fiberstudio gui STATE.npz` does) and packs on from step 5
     gen = win.view.gen

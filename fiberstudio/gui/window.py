@@ -885,6 +885,8 @@ class MainWindow(QtWidgets.QMainWindow):
         path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export " + text.rstrip("…"),
                                                         str(self._dir() / name), filt)
         if path:
+            if not Path(path).suffix:  # a name typed without one: the kind's, so that readers know the file
+                path = str(Path(path).with_suffix(Path(name).suffix))
             self.export(kind, path)
 
     def export(self, kind: str, path: str | Path, on_done: Callable[[Any], None] | None = None) -> None:

@@ -213,11 +213,13 @@ def beta_mle(directions: np.ndarray, axis: tuple[float, float, float] = (0.0, 0.
         log1p(buf, logs)
         return -(m * t - 1.5 * float(add(logs)))
 
-    res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
-    if abs(res.x) > 11.5:
-        # at the edge (beta beyond 1e5 or below 1e-5, which the config allows): search a wider range
-        res = minimize_scalar(neg, bounds=(-BETA_LOG_BOUND, BETA_LOG_BOUND), method="bounded",
-                              options={"xatol": 1e-10})
+    # u = 1 at log beta -> -inf is log1p(-1) = -inf, a likelihood of +inf to minimise away: no warning for it
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
+        if abs(res.x) > 11.5:
+            # at the edge (beta beyond 1e5 or below 1e-5, which the config allows): search a wider range
+            res = minimize_scalar(neg, bounds=(-BETA_LOG_BOUND, BETA_LOG_BOUND), method="bounded",
+                                  options={"xatol": 1e-10})
     return float(math.exp(res.x))
 
 

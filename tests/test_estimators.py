@@ -255,9 +255,10 @@ def reference_beta(directions, axis=(0.0, 0.0, 1.0)):
     def neg(t):
         return -(len(u2) * t - 1.5 * float(np.sum(np.log1p((math.exp(2.0 * t) - 1.0) * u2))))
 
-    res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
-    if abs(res.x) > 11.5:  # at the edge: the wider search over log beta in [-30, 30]
-        res = minimize_scalar(neg, bounds=(-30.0, 30.0), method="bounded", options={"xatol": 1e-10})
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
+        if abs(res.x) > 11.5:  # at the edge: the wider search over log beta in [-30, 30]
+            res = minimize_scalar(neg, bounds=(-30.0, 30.0), method="bounded", options={"xatol": 1e-10})
     return float(math.exp(res.x))
 
 
@@ -297,8 +298,12 @@ def test_beta_mle_is_scipys_bounded_brent(seed):
         axis = tuple(unit(rng.standard_normal(3)))
         d = beta_orientations(rng, n, beta, axis)
         assert beta_mle(d, axis) == reference_beta(d, axis)
+    import warnings
+
     for d in (np.tile([0.0, 0.0, 1.0], (5, 1)), np.tile([1.0, 0.0, 0.0], (5, 1)), np.array([[1.0, 1.0, 0.0]])):
-        assert beta_mle(d) == reference_beta(d)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # no warning for the user from degenerate chords
+            assert beta_mle(d) == reference_beta(d)
     assert math.isnan(beta_mle(np.zeros((3, 3))))
 
 

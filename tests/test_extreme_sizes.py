@@ -174,7 +174,10 @@ def test_tiny_voxel_size_names_the_dotted_key():
     e = config_error({"estimators": {"voxel_size": 1e-9}})
     assert e.key == "estimators.voxel_size"
     assert "2^31" in e.reason
-    Config({"estimators": {"voxel_size": 1e-7}})  # 1e9 voxels per axis: allowed
+    # 1e9 voxels per axis passes the axis test, but 1e27 in all is far beyond the estimator image's 2^32
+    e = config_error({"estimators": {"voxel_size": 1e-7}})
+    assert e.key == "estimators.voxel_size" and "1e+27 voxels" in e.reason
+    Config({"estimators": {"voxel_size": 0.1}})  # 1e9 voxels in all: allowed
 
 
 # ----------------------------------------------------------------------------------------------------------------

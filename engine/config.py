@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from engine.errors import ConfigError
+from engine.files import atomic_write
 
 # --------------------------------------------------------------------------
 # schema
@@ -702,14 +703,8 @@ def dumps_toml(cfg: Config) -> str:
 
 def save_toml(cfg: Config, path: str | Path) -> None:
     """Write a config as TOML (atomically)."""
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    try:
-        tmp.write_text(dumps_toml(cfg), encoding="utf-8")
-        tmp.replace(p)
-    except BaseException:  # a directory in the way, a full disk: no stray tmp file, the old file kept
-        tmp.unlink(missing_ok=True)
-        raise
+    text = dumps_toml(cfg)
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 # --------------------------------------------------------------------------

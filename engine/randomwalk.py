@@ -19,6 +19,7 @@ from scipy.signal import lfilter
 from engine import distributions
 from engine.config import MAX_BALLS, MAX_BALLS_TEXT, Config, ball_count_key, ball_count_reason
 from engine.errors import ConfigError
+from engine.memory import available_memory
 from engine.sampling import beta_orientations, pcg64_fill, pcg64_key
 from engine.system import FiberSystem
 
@@ -42,18 +43,6 @@ def streams(seed: int) -> list[np.random.Generator]:
 # size of the random walk
 
 BYTES_PER_BALL = 200  # peak memory of a packing per ball (README: 194 bytes/ball measured)
-
-
-def available_memory() -> int | None:
-    """``MemAvailable`` of ``/proc/meminfo`` in bytes, or None where it cannot be read (not Linux)."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
 
 
 def ball_limit(available: int | None = None, *, read_meminfo: bool = True) -> tuple[int, str]:

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
-import os
-from collections.abc import Callable
 from pathlib import Path
 
 from engine import distributions
 from engine.config import Config
 from engine.estimators import ESTIMATOR_KEYS, estimate
+from engine.files import atomic_write
 from engine.packer import HISTORY_COLUMNS, RECORD_COLUMNS, Packer
 
 
@@ -102,27 +100,10 @@ def build_report(packer: Packer, initial: dict | None = None, seconds: float | N
     return _clean(rep)
 
 
-def _atomic(path: str | Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` for a temporary name next to ``path``, then rename it to ``path``.
-
-    If anything fails (a full disk, a read-only folder, an interrupt) the temporary file is removed and the
-    error is raised; ``path`` itself is then untouched.
-    """
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-
-
 def write_json(obj: dict, path: str | Path) -> None:
     """Write JSON atomically."""
     text = json.dumps(obj, indent=2, sort_keys=False) + "\n"
-    _atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_history_csv(packer: Packer, path: str | Path) -> None:
@@ -151,4 +132,4 @@ def write_history_csv(packer: Packer, path: str | Path) -> None:
                 w.writerow(["" if (isinstance(r.get(c), float) and math.isnan(r.get(c))) or r.get(c) is None
                             else r.get(c) for c in cols])
 
-    _atomic(path, write)
+    atomic_write(path, write)

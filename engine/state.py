@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from engine.errors import StateError
+from engine.files import atomic_write
 from engine.system import FiberSystem
 
 FORMAT_VERSION = 1
@@ -54,16 +55,14 @@ def save_state(path: str | Path, system: FiberSystem, *, meta: dict[str, Any] | 
     }
     for k, v in (arrays or {}).items():
         data[k] = np.asarray(v)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
+
+    def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
             np.savez(fh, **data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:  # a full disk, an interrupt: no half-written file left behind, the old one kept
-        tmp.unlink(missing_ok=True)
-        raise
+
+    atomic_write(p, write)  # a full disk, an interrupt: no half-written file left behind, the old one kept
 
 
 def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str, np.ndarray]]:

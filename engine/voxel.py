@@ -45,6 +45,7 @@ from numba import njit, prange, types
 from numba.extending import intrinsic
 
 from engine.errors import ConfigError
+from engine.memory import available_memory
 
 __all__ = ["available_memory", "check_image_memory", "covered_voxels", "grid_shape", "voxelize", "volume_fraction"]
 
@@ -120,32 +121,6 @@ def grid_shape(
 MEMORY_CAP = 2**34
 
 
-def available_memory() -> int:
-    """Bytes a new allocation may take: ``MemAvailable`` of ``/proc/meminfo`` (and at most what the cgroup v2
-    memory limit leaves) on Linux, else `MEMORY_CAP`."""
-    avail = None
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except (OSError, ValueError, IndexError):
-        avail = None
-    if avail is None:
-        return MEMORY_CAP
-    try:
-        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
-            top = fh.read().strip()
-        if top != "max":
-            with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
-                used = int(fh.read().strip())
-            avail = min(avail, max(0, int(top) - used))
-    except (OSError, ValueError):
-        pass
-    return avail
-
-
 def _gib(n: int) -> str:
     for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
         if n >= size:
@@ -164,6 +139,8 @@ def check_image_memory(n, itemsize: int, *, key: str = "shape", value: object = 
     nx, ny, nz = (int(v) for v in n)
     need = nx * ny * nz * int(itemsize)
     avail = available_memory()
+    if avail is None:
+        avail = MEMORY_CAP
     if need > avail:
         raise ConfigError(key, value, f"the {nx}x{ny}x{nz} image ({itemsize} byte{'s' if itemsize > 1 else ''} per "
                           f"voxel) would need {_gib(need)}, more than the {_gib(avail)} of memory available; "

@@ -138,23 +138,12 @@ def check_outputs(outp: Path, names: list[str]) -> None:
             probe.unlink()
 
 
-def _drop_tmp(path: Path) -> None:
-    """Remove the temporary files this process may have left next to ``path`` by a failed atomic write."""
-    for tmp in (path.with_name(f".{path.name}.{os.getpid()}.tmp"), path.with_name(path.name + ".tmp")):
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-
-
 def _write(path: Path, write: Callable[[], None]) -> None:
     """Run an (atomic) write of ``path``; an OSError becomes ``ConfigError(path, strerror)``, without a tmp file."""
     try:
-        write()
+        write()  # every writer (save_state, save_toml, engine.files.atomic_write) removes its own tmp file
     except OSError as e:
-        _drop_tmp(path)
         raise ConfigError(str(path), None, e.strerror or str(e)) from None
-    except BaseException:
-        _drop_tmp(path)
-        raise
 
 
 def _check_resume_config(cfg: Config, ck: Path) -> None:

@@ -157,11 +157,19 @@ def _check_resume_config(cfg: Config, ck: Path) -> None:
     ConfigError
         Keyed ``resume``, naming the first differing key and both values.
     """
-    from engine.config import FIELDS, loads_toml
-    from engine.state import load_state
+    import json
 
-    _system, meta, _arrays = load_state(ck)
-    if "config_toml" not in meta:
+    import numpy as np
+
+    from engine.config import FIELDS, loads_toml
+
+    # only the metadata member (an npz member is read on access): Packer.load reads and checks the whole file next
+    try:
+        with np.load(ck, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta_json"])) if "meta_json" in z.files else {}
+    except Exception:  # unreadable or corrupt: Packer.load reports it, with its own checks
+        return
+    if not isinstance(meta, dict) or not isinstance(meta.get("config_toml"), str):
         return
     own = loads_toml(meta["config_toml"], name=str(ck))
     for f in FIELDS.values():

@@ -19,7 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("reproduce", help=HELP, description=HELP + ".")
     p.add_argument("name", choices=NAMES + ("all", "run"), metavar="NAME",
                    help="one of " + ", ".join(NAMES) + ", all; or 'run' to pack one preset with a protocol")
-    p.add_argument("-o", "--out", required=True, help="output folder (OUT/<name>/ is created)")
+    p.add_argument("-o", "--out", required=True,
+                   help="output folder (OUT/<name>/ is created; 'run' writes into OUT itself)")
     p.add_argument("--quick", action="store_true", help="a reduced version (the one the tests run)")
     p.add_argument("--seeds", type=int, metavar="N", help=f"table1/fig6: number of seeds (1..N, N <= {MAX_SEEDS})")
     p.add_argument("--protocols", metavar="LIST",

@@ -41,8 +41,10 @@ except ImportError:  # pragma: no cover - should numba move it: a de Bruijn sequ
 
 
 class SpreadError(ValueError):
-    """The unwrapped centres lie too many window periods apart for the list's 8-bit image shifts (centres that
-    ran away: a diverging packing)."""
+    """The unwrapped centres lie too many window periods apart for the list's 8-bit image shifts (at most
+    ``KBIAS - 1`` = 127 periods between two listed balls): centres that ran away (a diverging packing), or a
+    fiber that spans that many periods itself. `engine.packer.Packer` first moves whole fibers back by whole
+    periods, which SPEC 1 makes the same configuration, and says which of the two it is."""
 
 
 def grid_dims(box: np.ndarray, cutoff: float) -> np.ndarray:

@@ -56,7 +56,7 @@ import numba
 import numpy as np
 
 from engine import collective, forces
-from engine.cellgrid import SpreadError, VerletList, grid_dims
+from engine.cellgrid import KBIAS, SpreadError, VerletList, grid_dims
 from engine.config import FIELDS, Config, check_key
 from engine.errors import ConfigError
 from engine.estimators import ESTIMATOR_KEYS, estimate
@@ -313,7 +313,19 @@ class Packer:
         skin = min(SKIN_FRACTION * cutoff, max(0.0, 0.499 * float(s.box.min()) - cutoff))
         rl = cutoff + skin
         self._run_d = self._no_run_d  # dropped before the build, as the list's own runs (peak memory)
-        xmax = self._vl.build(s.x, s.box, s.offsets, s.fiber_id, int(related_path), rl, self.parallel)
+        try:
+            xmax = self._vl.build(s.x, s.box, s.offsets, s.fiber_id, int(related_path), rl, self.parallel)
+        except SpreadError:
+            # fibers moved many periods away as a whole (a state translated by box vectors) are moved back by
+            # whole periods, the same configuration (SPEC 1); what is still too far apart is said as it is
+            kept = (s.x.copy(), self._x_new.copy())
+            if not self._recentre_fibers():
+                raise SpreadError(self._spread_reason()) from None
+            try:
+                xmax = self._vl.build(s.x, s.box, s.offsets, s.fiber_id, int(related_path), rl, self.parallel)
+            except SpreadError:
+                s.x[...], self._x_new[...] = kept  # the centres as they were, bit for bit
+                raise SpreadError(self._spread_reason()) from None
         np.copyto(self._x_build, s.x, casting="same_kind")
         # margin: the list scan (1e-6 box) and the float32 build positions (2^-24 |x| per component)
         h = 0.5 * skin - 1e-6 * float(s.box.max()) - 4.0 * 2.0**-24 * (xmax + 1.0)
@@ -336,6 +348,52 @@ class Packer:
         self._inv_dunit = 255.0 / rl if RUN_SKIP and rl > 0.0 else 0.0
         self._dslow2 = math.inf
         self.list_builds += 1
+
+    def _recentre_fibers(self) -> bool:
+        """Move every fiber by whole window periods so that its first ball lies in the window; True if any moved.
+
+        A translation of a fiber by box vectors is the same configuration (SPEC 1). The previous centres kept
+        for the momentum move are moved to the periods nearest the fiber's. Only called when the list cannot be
+        built otherwise, so the centres of every run that could be packed before stay as they were, bit for bit.
+        """
+        s = self.system
+        counts = np.diff(s.offsets)
+        if s.n_balls == 0 or not np.all(np.isfinite(s.x)):
+            return False
+        idx = np.minimum(s.offsets[:-1], s.n_balls - 1)
+        first = np.where(counts[:, None] > 0, s.x[idx], 0.0)
+        k = np.floor(first / s.box)
+        if not k.any():
+            return False
+        if self._have_prev and np.all(np.isfinite(self._x_new)):
+            # the previous centres go to the periods nearest the moved fiber's (the same periods when they moved
+            # with it; none when only the centres were moved in place)
+            m = k + np.rint((np.where(counts[:, None] > 0, self._x_new[idx], 0.0) - first) / s.box)
+            self._x_new -= np.repeat(m * s.box, counts, axis=0)
+        s.x -= np.repeat(k * s.box, counts, axis=0)
+        self._vl_stale = True
+        return True
+
+    def _spread_reason(self) -> str:
+        """Why the list's image shifts cannot hold the centres: a fiber as long as that, or a diverging run."""
+        s = self.system
+        counts = np.diff(s.offsets)
+        keep = counts > 0
+        starts = s.offsets[:-1][keep]
+        with np.errstate(invalid="ignore"):
+            ext = (np.maximum.reduceat(s.x, starts, axis=0) - np.minimum.reduceat(s.x, starts, axis=0)) / s.box
+            span = float(np.max(ext)) if ext.size else 0.0
+            seg = np.linalg.norm(np.diff(s.x, axis=0), axis=1)
+            same = s.fiber_id[1:] == s.fiber_id[:-1]
+            length = float(seg[same].sum())
+        length0 = float(np.sum(s.d_orig))
+        limit = KBIAS - 1
+        if math.isfinite(span) and math.isfinite(length) and length <= 2.0 * length0 + 1e-12:
+            # the chains keep their length: it is the fibers' own extent, not a divergence
+            return (f"a fiber spans {span:.0f} window periods (the neighbour list holds image shifts of at most "
+                    f"{limit} periods between two balls): use a larger window.size or a shorter fibers.length")
+        return (f"ball centres lie more than {limit} window periods apart; cannot build the neighbour list (the "
+                "packing diverged: lower packing.translation_gain, packing.momentum or packing.max_step)")
 
     # ----------------------------------------------------------------- kernels
     def _fused_step(self, softshell: float, rho: float, orient_weight: float, momentum: float = 0.0) -> np.ndarray:
@@ -526,8 +584,7 @@ class Packer:
                 # the centres ran away (a diverging packing: e.g. a large translation_gain or momentum); the
                 # last step's centres stay
                 self.status = "numerical_error"
-                self.status_reason = (f"{e} (the packing diverged: lower packing.translation_gain, "
-                                      "packing.momentum or packing.max_step)")
+                self.status_reason = str(e)
                 self._vl_stale = True
                 break
             rep = float(red[forces.P_REP])

@@ -373,13 +373,36 @@ def test_corrupt_state_and_unconverged_run_show_dialogs(win, qtbot, tmp_path, mo
     qtbot.waitUntil(lambda: label(win, "status_step") == "step 4", timeout=WAIT)
 
 
-def test_a_diverging_packing_stops_with_its_reason_in_a_dialog(win, qtbot):
-    """A collective translation gain far beyond the stable range: the fibers run away until the neighbour list
-    cannot hold them. The run stops with status numerical_error and a dialog that names the keys to lower;
-    the state stays and can be reset."""
-    type_into(qtbot, win, "packing.translation_gain", "100")
-    type_into(qtbot, win, "packing.max_step", "10")
+def test_a_fiber_too_long_for_the_list_is_said_at_generate(win, qtbot):
+    """One fiber 140 window periods long: the neighbour list cannot hold its balls' image shifts. Generate says
+    so in a dialog that names the keys to change (no exception type), and the window goes on."""
+    for key, text in (("window.size", "[2.5, 2.5, 2.5]"), ("fibers.count", "1"), ("fibers.length", "350"),
+                      ("fibers.radius", "0.5"), ("orientation.beta", "0.001"), ("bending.kappa1", "10000"),
+                      ("bending.kappa2", "10000")):
+        type_into(qtbot, win, key, text)
+    click(qtbot, button(win, "generateButton"))
+    qtbot.waitUntil(lambda: bool(win.dialogs), timeout=60_000)
+    assert "fibers.length" in win.last_error and "window.size" in win.last_error
+    assert "Error" not in win.last_error
+    for d in list(win.dialogs):
+        d.close()
+    type_into(qtbot, win, "fibers.length", "30")
     generate(qtbot, win)
+
+
+def test_a_diverging_packing_stops_with_its_reason_in_a_dialog(win, qtbot):
+    """A chain stretched over 200 window periods while the run is paused (as a diverging packing leaves it):
+    the next step stops with status numerical_error and a dialog that names the keys to lower; the state stays
+    and can be reset."""
+    generate(qtbot, win)
+    w = win.worker
+
+    def stretch(pk):
+        s = pk.system
+        a, b = s.offsets[5], s.offsets[6]
+        s.x[a:b] = s.x[a] + (s.x[a:b] - s.x[a]) * (200.0 * 100.0 / np.linalg.norm(s.x[b - 1] - s.x[a]))
+
+    w.submit("call", stretch)
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: bool(win.dialogs), timeout=60_000)
     assert "diverged" in win.last_error and "packing.translation_gain" in win.last_error

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from engine.config import Config
 from engine.packer import Packer
@@ -41,21 +42,83 @@ def test_repulsion_end_step_on_the_smallest_window_the_config_accepts():
     assert pk._cut_grow == 1.0  # the grown reach is for the end step alone
 
 
-def test_diverging_packing_stops_as_numerical_error_with_the_reason():
-    """A collective translation gain far beyond the stable range makes the fibers run away until the list's 8-bit
-    image shifts cannot hold them. That is a diverging packing: status numerical_error, the last step's centres
-    kept (finite), and a reason naming the keys to lower; it used to be a ValueError traceback."""
+# one fiber 140 window periods long (1401 balls): the list's 8-bit image shifts cannot hold its own extent
+LONG_FIBER = {"fibers.count": 1, "window.size": [2.5, 2.5, 2.5], "fibers.length": 350.0, "fibers.radius": 0.5,
+              "orientation.beta": 0.001, "bending.kappa1": 1e4, "bending.kappa2": 1e4, "estimators.every": 0}
+
+
+def test_fibers_running_far_as_a_whole_are_moved_back_by_whole_periods():
+    """A collective translation gain far beyond the stable range sends whole fibers thousands of units away
+    (every step rebuilds the list). Their centres used to run out of the list's 8-bit image shifts, and the run
+    stopped as numerical_error; a fiber moved by whole periods is the same configuration (SPEC 1), so the packer
+    moves it back and goes on: the run ends not converged at max_steps, with finite centres."""
     cfg = preset("table1-beta1").with_values({"packing.translation_gain": 100.0, "packing.max_step": 10.0,
                                               "estimators.every": 0})
     pk = Packer(random_walk(cfg), cfg)
-    status = pk.run(max_steps=3000)
-    assert status == "numerical_error"
-    assert pk.step_count < 3000
-    assert "packing.translation_gain" in pk.status_reason and "periods apart" in pk.status_reason
+    status = pk.run(max_steps=300)
+    assert status == "not_converged", pk.status_reason
+    assert pk.step_count == 300
     assert np.isfinite(pk.system.x).all()
-    x = pk.system.x.copy()
-    assert pk.step(5) is None  # no further steps after the error
+    span = (pk.system.x.max(axis=0) - pk.system.x.min(axis=0)) / pk.system.box
+    assert span.max() < 127
+
+
+@pytest.mark.parametrize("momentum", [0.0, 0.5])
+def test_a_fiber_moved_by_box_vectors_packs_as_it_would_in_place(momentum):
+    """Moving one fiber by 130 box vectors between two steps is the same configuration (SPEC 1): the packing
+    goes on as after a move by one box vector (to rounding, since x + 130 L - 130 L is rounded), instead of
+    stopping with numerical_error; without momentum, as without any move. (A step after centres were moved in
+    place drops the momentum, whatever the move.)"""
+    cfg = preset("table1-beta1").with_values({"fibers.count": 20, "window.size": [30.0] * 3, "fibers.length": 30.0,
+                                              "fibers.radius": 2.0, "packing.momentum": momentum,
+                                              "estimators.every": 0})
+    runs = []
+    for k in (1, 130, 0):
+        pk = Packer(random_walk(cfg), cfg)
+        pk.step(10)
+        a, b = pk.system.offsets[3], pk.system.offsets[4]
+        pk.system.x[a:b] += k * pk.system.box
+        pk.step(30)
+        assert pk.status == "running" and pk.step_count == 40, pk.status_reason
+        runs.append(np.mod(pk.system.x, pk.system.box))
+    for other in runs[1:] if momentum == 0.0 else runs[1:2]:
+        d = np.abs(runs[0] - other)
+        d = np.minimum(d, 30.0 - d)
+        assert d.max() < 1e-8
+
+
+def test_a_fiber_longer_than_the_list_can_hold_is_said_as_such():
+    """One fiber 140 window periods long: no move by whole periods can bring its balls within the list's 127
+    periods. The packer stops at once with numerical_error and says that it is the fiber's length (naming
+    window.size and fibers.length), not a diverging packing."""
+    cfg = preset("table1-beta1").with_values(LONG_FIBER)
+    s = random_walk(cfg)
+    assert (s.x.max(axis=0) - s.x.min(axis=0)).max() / 2.5 > 130
+    pk = Packer(s, cfg)
+    assert pk.run() == "numerical_error"
+    assert pk.step_count == 0
+    assert "window.size" in pk.status_reason and "fibers.length" in pk.status_reason
+    assert "diverged" not in pk.status_reason
+    assert np.array_equal(pk.system.x, random_walk(cfg).x)  # nothing moved
+
+
+def test_diverging_packing_stops_as_numerical_error_with_the_reason():
+    """A chain stretched over 200 window periods (as a diverging packing leaves it) cannot be listed, and no move
+    by whole periods helps: status numerical_error, the centres kept as they were, and a reason naming the keys
+    to lower; it used to be a ValueError traceback."""
+    cfg = preset("table1-beta1").with_values({"estimators.every": 0})
+    pk = Packer(random_walk(cfg), cfg)
+    pk.step(2)
+    s = pk.system
+    a, b = s.offsets[5], s.offsets[6]
+    s.x[a:b] = s.x[a] + (s.x[a:b] - s.x[a]) * (200.0 * 100.0 / np.linalg.norm(s.x[b - 1] - s.x[a]))
+    x = s.x.copy()
+    assert pk.step(1) is None
+    assert pk.status == "numerical_error"
+    assert "packing.translation_gain" in pk.status_reason and "periods apart" in pk.status_reason
+    assert "diverged" in pk.status_reason
     assert np.array_equal(pk.system.x, x)
+    assert pk.step(5) is None  # no further steps after the error
     assert pk.finish() == "numerical_error"
 
 
@@ -63,8 +126,6 @@ def test_a_state_with_corrupt_metadata_types_is_refused_in_one_line(tmp_path):
     """A checkpoint whose metadata has a field of the wrong type (``{"step": "abc"}``) used to give a ValueError
     traceback on resume; it is a StateError naming the field."""
     import json
-
-    import pytest
 
     from engine.errors import StateError
 
@@ -86,31 +147,30 @@ def test_a_state_with_corrupt_metadata_types_is_refused_in_one_line(tmp_path):
             Packer.load(str(path))
 
 
-def test_cli_reports_why_a_diverging_packing_stopped(tmp_path):
-    """``fiberstudio pack`` on a diverging run: exit 3 (not converged), every output written, and the reason in
-    report.json and on the console, with no traceback."""
+def test_cli_reports_why_a_packing_stopped_with_numerical_error(tmp_path):
+    """``fiberstudio pack`` on a fiber too long for the list: exit 3 (not converged), every output written (the
+    random walk is kept), and the reason in report.json and on the console, with no traceback."""
     import json
     import subprocess
     import sys
 
     out = tmp_path / "run"
     res = subprocess.run([sys.executable, "-m", "fiberstudio", "pack", "--preset", "table1-beta1", "-o", str(out),
-                          "--quiet", "--no-snapshot", "--set", "packing.translation_gain=100",
-                          "--set", "packing.max_step=10"], capture_output=True, text=True, timeout=300)
+                          "--quiet", "--no-snapshot", *[a for k, v in LONG_FIBER.items()
+                                                         for a in ("--set", f"{k}={v}")]],
+                         capture_output=True, text=True, timeout=300)
     assert "Traceback" not in res.stderr
     assert res.returncode != 0 and res.returncode != 2
     rep = json.loads((out / "report.json").read_text())
     assert rep["status"] == "numerical_error"
-    assert "packing.translation_gain" in rep["status_reason"]
-    assert "reason: " in res.stdout and "diverged" in res.stdout
+    assert "fibers.length" in rep["status_reason"] and "window.size" in rep["status_reason"]
+    assert "reason: " in res.stdout and "fibers.length" in res.stdout
     for name in ("state.npz", "history.csv", "config.toml"):
         assert (out / name).is_file()
 
 
 def test_a_failed_state_write_keeps_the_old_file_and_leaves_no_tmp(tmp_path, monkeypatch):
     import errno
-
-    import pytest
 
     from engine import state as st
 
@@ -134,7 +194,6 @@ def test_a_failed_state_write_keeps_the_old_file_and_leaves_no_tmp(tmp_path, mon
 def test_max_overlap_zero_is_refused_since_no_packing_could_pass():
     """Acceptance needs the largest overlap strictly below max_overlap x r_min (SPEC 3.6): 0 could never pass,
     not even with no overlap at all, so it is refused with the key named."""
-    import pytest
 
     from engine.errors import ConfigError
 

@@ -497,11 +497,12 @@ _titles = {
 
 def _message(e: BaseException) -> str:
     """The CLI's one-line text for engine errors (``key: reason (got value)``), else the exception text."""
+    from engine.cellgrid import SpreadError
     from engine.errors import ConfigError, StateError
 
     if isinstance(e, (ConfigError, StateError)):
         return cli_message(e)
-    return f"{type(e).__name__}: {e}" if not isinstance(e, RuntimeError) else str(e)
+    return f"{type(e).__name__}: {e}" if not isinstance(e, (RuntimeError, SpreadError)) else str(e)
 
 
 def cli_message(e: BaseException) -> str:

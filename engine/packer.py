@@ -59,7 +59,7 @@ from engine import collective, forces
 from engine.cellgrid import KBIAS, SpreadError, VerletList, grid_dims
 from engine.config import FIELDS, Config, check_key
 from engine.errors import ConfigError
-from engine.estimators import ESTIMATOR_KEYS, estimate
+from engine.estimators import ESTIMATOR_KEYS, estimate, fiber_lengths
 from engine.system import FiberSystem
 
 END_GAP = 1e-6  # the repulsion end step pushes balls this much (relative) beyond touching, so none overlaps
@@ -383,9 +383,7 @@ class Packer:
         with np.errstate(invalid="ignore"):
             ext = (np.maximum.reduceat(s.x, starts, axis=0) - np.minimum.reduceat(s.x, starts, axis=0)) / s.box
             span = float(np.max(ext)) if ext.size else 0.0
-            seg = np.linalg.norm(np.diff(s.x, axis=0), axis=1)
-            same = s.fiber_id[1:] == s.fiber_id[:-1]
-            length = float(seg[same].sum())
+            length = float(fiber_lengths(s).sum())
         length0 = float(np.sum(s.d_orig))
         limit = KBIAS - 1
         if math.isfinite(span) and math.isfinite(length) and length <= 2.0 * length0 + 1e-12:
@@ -581,8 +579,8 @@ class Packer:
             try:
                 red = self._fused_step(pk["softshell"], pk["rho"], pk["orientation_force"], mom)
             except SpreadError as e:
-                # the centres ran away (a diverging packing: e.g. a large translation_gain or momentum); the
-                # last step's centres stay
+                # the list cannot hold the centres (a diverging packing, or a fiber longer than its 127
+                # periods; the reason says which); the last step's centres stay
                 self.status = "numerical_error"
                 self.status_reason = str(e)
                 self._vl_stale = True

@@ -46,7 +46,7 @@ from vtkmodules.vtkRenderingCore import vtkActor, vtkPointGaussianMapper, vtkPol
 
 from engine.errors import ConfigError
 from engine.system import FiberSystem
-from fiberstudio.tubes import TubeTopology, tube_geometry, tube_topology
+from fiberstudio.tubes import TubeTopology, chain_tangents, tube_geometry, tube_topology
 
 __all__ = [
     "COLOR_MODES",
@@ -84,6 +84,9 @@ _VIRIDIS = np.array([
 ], dtype=np.float64) / 255.0
 
 SCALAR_TITLES = {"overlap": "overlap", "force": "force", "radius": "radius"}
+# the tube array each colour mode draws
+_SHOWN_ARRAY = {"fiber": "fiber_rgb", "orientation": "orientation_rgb", "overlap": "overlap", "force": "force",
+                "radius": "radius"}
 
 # Fragment code of the ball splats: a disc of radius 1 (in splat units = the scale array, the ball radius),
 # shaded as a sphere lit from the viewer's upper left.
@@ -132,7 +135,7 @@ def _per_ball(values: Any, n: int, name: str) -> np.ndarray:
 
 
 def chain_directions(x: np.ndarray, offsets: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
-    """Unit local tangent of every ball from the centres.
+    """Unit local tangent of every ball from the centres (`fiberstudio.tubes.chain_tangents`).
 
     Inner balls take the direction of ``x[i+1] - x[i-1]`` (the sum of the two unit edge vectors), end balls
     that of their one edge. Balls of single-ball fibers take ``fallback`` (or +z).
@@ -150,31 +153,7 @@ def chain_directions(x: np.ndarray, offsets: np.ndarray, fallback: np.ndarray | 
     -------
     ndarray (N, 3) float64
     """
-    x = np.asarray(x, dtype=np.float64)
-    n = x.shape[0]
-    out = np.zeros((n, 3))
-    if n == 0:
-        return out
-    fid = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-    e = x[1:] - x[:-1]
-    ok = fid[1:] == fid[:-1]
-    le = np.linalg.norm(e, axis=1, keepdims=True)
-    e = np.where(ok[:, None] & (le > 0), e / np.where(le > 0, le, 1.0), 0.0)
-    out[:-1] += e
-    out[1:] += e
-    ln = np.linalg.norm(out, axis=1, keepdims=True)
-    good = ln[:, 0] > 1e-12
-    out[good] /= ln[good]
-    if not np.all(good):
-        fb = np.zeros((n, 3))
-        fb[:, 2] = 1.0
-        if fallback is not None:
-            f = np.asarray(fallback, dtype=np.float64).reshape(-1, 3)
-            lf = np.linalg.norm(f, axis=1)
-            use = lf > 0
-            fb[use] = f[use] / lf[use, None]
-        out[~good] = fb[~good]
-    return out
+    return chain_tangents(x, offsets, fallback)
 
 
 def _overlap(x: np.ndarray, r: np.ndarray, box: np.ndarray, fiber_id: np.ndarray,
@@ -504,7 +483,8 @@ class Scene:
                  n_sides: int = 12, ring_stride: int = 1) -> None:
         self.n_sides, self.ring_stride = _check_detail(n_sides, ring_stride)
         self.visible = True
-        self._tube_stale = False
+        self._tube_stale = False  # the whole tube (points, normals, arrays) waits for an update
+        self._tube_stale_arrays: set[str] = set()  # carried arrays not copied since their line values changed
         self.color_by = check_color_by(color_by)
         self.mode = check_mode(mode)
         self.balls = bool(balls)
@@ -663,6 +643,7 @@ class Scene:
             src = vtk_to_numpy(lines.GetPointData().GetArray(k))
             _set_array(tube, k, src[topo.point_src] if n else src[:0])
         self.tube.shallow_copy(tube)
+        self._tube_stale_arrays.clear()
         pd = self.tube.GetPointData()
         self._tube_views = {k: vtk_to_numpy(pd.GetArray(k)) for k in self._TUBE_ARRAYS}
         self._tube_views["points"] = vtk_to_numpy(self.tube.GetPoints().GetData())
@@ -684,6 +665,8 @@ class Scene:
             return
         if self._tube_stale:
             arrays, names, self._tube_stale = True, None, False
+        if arrays and names is not None and not names:
+            arrays = False
         pd = lines.GetPointData()
         if topo.n_points:
             tube_geometry(topo, vtk_to_numpy(lines.GetPoints().GetData()), vtk_to_numpy(pd.GetArray("radius")),
@@ -693,17 +676,34 @@ class Scene:
             for k in names or self._TUBE_ARRAYS:
                 np.take(vtk_to_numpy(pd.GetArray(k)), topo.point_src, axis=0, out=v[k])
                 tpd.GetArray(k).Modified()
+            self._tube_stale_arrays.difference_update(names or self._TUBE_ARRAYS)
         self.tube.GetPoints().Modified()
         tpd.GetNormals().Modified()
         self.tube.Modified()
 
     def _refresh_tube(self) -> None:
-        """Bring a stale tube (moved while not drawn) up to date, in full; else nothing."""
+        """Bring a stale tube (moved while not drawn) up to date, in full, and any carried array left behind."""
         if self._tube_stale:
             self._update_tube(force=True)
+        elif self._tube_stale_arrays:
+            self._copy_tube_arrays(tuple(self._tube_stale_arrays))
+
+    def _copy_tube_arrays(self, names: tuple[str, ...]) -> None:
+        """Copy the line values of the carried arrays ``names`` to the tube points (no geometry)."""
+        topo, v = self._topo, self._tube_views
+        if topo is None or not names:
+            return
+        pd, tpd = self.lines.GetPointData(), self.tube.GetPointData()
+        for k in names:
+            np.take(vtk_to_numpy(pd.GetArray(k)), topo.point_src, axis=0, out=v[k])
+            tpd.GetArray(k).Modified()
+        self._tube_stale_arrays.difference_update(names)
+        self.tube.Modified()
 
     def _apply_color(self) -> None:
         name = self.color_by
+        if not self._tube_stale and _SHOWN_ARRAY[name] in self._tube_stale_arrays:
+            self._copy_tube_arrays((_SHOWN_ARRAY[name],))
         self.actor.SetMapper(self.ball_mapper if self.balls else self.tube_mapper)
         # the capped tubes are closed and wound outwards: culling their back faces changes no pixel and halves
         # the fragments the (software) rasteriser has to depth-test; splats always face the camera
@@ -791,7 +791,12 @@ class Scene:
                 pdata.GetArray(k).Modified()
             data.GetPoints().Modified()
             data.Modified()
-        self._update_tube(names=("radius", "overlap", "force", "orientation_rgb"))
+        # the tube carries over only the array its colour mode draws; the others follow when they are drawn or
+        # the mesh is asked for (a live frame at 20,000 balls: 1 ms instead of 3)
+        changed = ("radius", "overlap", "force", "orientation_rgb")
+        shown = tuple(k for k in changed if k == _SHOWN_ARRAY[self.color_by])
+        self._tube_stale_arrays.update(k for k in changed if k not in shown)
+        self._update_tube(names=shown)
         self._apply_color()
 
     def set_color_by(self, name: str) -> None:

@@ -17,8 +17,9 @@ The topology (`TubeTopology`) depends only on the line starts, the stride and ``
 only need `tube_geometry`, which writes into the mesh's own point and normal arrays (float32). Triangles
 are wound counter-clockwise seen from outside, so back faces can be culled.
 
-The kernel is serial (``nogil``): it may run on the GUI thread while the packer's parallel kernels run on
-the worker thread. 20,000 balls take about a millisecond.
+The kernels are serial (``nogil``): they may run on the GUI thread while the packer's parallel kernels run
+on the worker thread. 20,000 balls take about a millisecond. `chain_tangents` is the ball directions the
+scene shows and colours by (the orientation colour mode), computed on every live frame.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["TubeTopology", "ring_stride", "tube_geometry", "tube_topology", "warm_up"]
+__all__ = ["TubeTopology", "chain_tangents", "ring_stride", "tube_geometry", "tube_topology", "warm_up"]
 
 
 @dataclass(frozen=True)
@@ -68,17 +69,20 @@ class TubeTopology:
         return int(self.point_src.size)
 
 
-def ring_stride(radius: float, spacing: float) -> int:
-    """A ring stride that keeps rings about a radius apart (1 to 4): smooth tubes with fewer triangles.
+def ring_stride(radius: float, spacing: float, apart: float = 1.0) -> int:
+    """A ring stride that keeps rings about ``apart`` radii apart (1 to 4): smooth tubes with fewer triangles.
 
     Parameters
     ----------
     radius, spacing : float
         A typical ball radius and distance between consecutive balls.
+    apart : float, default 1.0
+        The wanted distance of consecutive rings, in radii.
     """
-    if not (spacing > 0.0 and math.isfinite(spacing) and radius > 0.0 and math.isfinite(radius)):
+    if not (spacing > 0.0 and math.isfinite(spacing) and radius > 0.0 and math.isfinite(radius)
+            and apart > 0.0 and math.isfinite(apart)):
         return 1
-    return int(min(4, max(1, round(0.8 * radius / spacing))))
+    return int(min(4, max(1, round(apart * radius / spacing))))
 
 
 def tube_topology(starts: np.ndarray, n_points: int, n_sides: int = 12, stride: int = 1) -> TubeTopology:
@@ -262,8 +266,90 @@ def tube_geometry(topo: TubeTopology, points: np.ndarray, radius: np.ndarray, ou
               out_normals)
 
 
+@njit(nogil=True, cache=True)
+def _tangents(x, offsets, fallback, out):  # pragma: no cover - numba
+    for f in range(offsets.size - 1):
+        a = offsets[f]
+        b = offsets[f + 1]
+        px = 0.0  # the unit edge before ball i (0 at the fiber's start)
+        py = 0.0
+        pz = 0.0
+        for i in range(a, b):
+            ex = 0.0
+            ey = 0.0
+            ez = 0.0
+            if i + 1 < b:
+                ex = x[i + 1, 0] - x[i, 0]
+                ey = x[i + 1, 1] - x[i, 1]
+                ez = x[i + 1, 2] - x[i, 2]
+                le = math.sqrt(ex * ex + ey * ey + ez * ez)
+                if le > 0.0:
+                    ex /= le
+                    ey /= le
+                    ez /= le
+                else:
+                    ex = 0.0
+                    ey = 0.0
+                    ez = 0.0
+            tx = ex + px
+            ty = ey + py
+            tz = ez + pz
+            lt = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if lt > 1e-12:
+                out[i, 0] = tx / lt
+                out[i, 1] = ty / lt
+                out[i, 2] = tz / lt
+            else:  # no edge (a single ball) or two opposite ones: the fallback direction, else +z
+                fx = fallback[i, 0]
+                fy = fallback[i, 1]
+                fz = fallback[i, 2]
+                lf = math.sqrt(fx * fx + fy * fy + fz * fz)
+                if lf > 0.0:
+                    out[i, 0] = fx / lf
+                    out[i, 1] = fy / lf
+                    out[i, 2] = fz / lf
+                else:
+                    out[i, 0] = 0.0
+                    out[i, 1] = 0.0
+                    out[i, 2] = 1.0
+            px = ex
+            py = ey
+            pz = ez
+
+
+def chain_tangents(x: np.ndarray, offsets: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """Unit local tangent of every ball of the chains ``x[offsets[k]:offsets[k + 1]]``.
+
+    An inner ball takes the direction of the sum of its two unit edge vectors, an end ball that of its one
+    edge. Where that sum is (almost) zero (a single-ball fiber, or a chain folded back on itself) the ball
+    takes its row of ``fallback`` made unit, or +z where that row is zero or ``fallback`` is None.
+
+    Parameters
+    ----------
+    x : ndarray (N, 3)
+        Unwrapped centres.
+    offsets : ndarray (F+1,)
+        Fiber offsets (``offsets[-1] == N``).
+    fallback : ndarray (N, 3), optional
+
+    Returns
+    -------
+    ndarray (N, 3) float64
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    n = x.shape[0]
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    if offsets.size == 0 or offsets[0] != 0 or offsets[-1] != n or np.any(np.diff(offsets) < 0):
+        raise ValueError(f"offsets must rise from 0 to {n}")
+    fb = np.zeros((n, 3)) if fallback is None else np.ascontiguousarray(fallback, dtype=np.float64).reshape(n, 3)
+    out = np.empty((n, 3))
+    _tangents(x.reshape(n, 3), offsets, fb, out)
+    return out
+
+
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernel for the arrays the scene passes (float32 output)."""
+    """Compile (or load from numba's cache) the kernels for the arrays the scene passes (float32 output)."""
+    chain_tangents(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.array([0, 2]), np.zeros((2, 3)))
     topo = tube_topology(np.array([0]), 3, 3, 1)
     out = np.zeros((topo.n_points, 3), dtype=np.float32)
     tube_geometry(topo, np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 2.0]]), np.ones(3), out, out.copy())

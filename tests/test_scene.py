@@ -390,3 +390,40 @@ def test_tube_is_not_computed_while_not_drawn_and_catches_up(helices):
     np.testing.assert_array_equal(s.tube["force"], 3.0)
     s.set_visible(True)
     assert s.actor.GetVisibility()
+
+
+@pytest.mark.parametrize("first", ["fiber", "orientation", "force"])
+def test_live_updates_copy_only_the_drawn_array_and_the_rest_catch_up(helices, first):
+    """A live update copies to the tube only the array its colour mode draws; a mode switch or a read of the
+    mesh brings the others up to date: the same arrays as a scene built afresh at the new centres."""
+    s = sc.Scene(helices, color_by=first, n_sides=6, ring_stride=2)
+    rng = np.random.default_rng(3)
+    n = helices.n_balls
+    x = helices.x + rng.normal(scale=0.2, size=(n, 3))
+    r = rng.uniform(0.8, 1.2, n)
+    ov = rng.uniform(0.0, 0.1, n)
+    force = rng.uniform(0.0, 2.0, n)
+    before = {k: np.array(s.tube[k]) for k in ("radius", "overlap", "force", "orientation_rgb")}
+    s.update(x, r=r, overlap=ov, force=force)
+    shown = sc._SHOWN_ARRAY[first]
+    for k, old in before.items():
+        if k != shown:  # left behind, not copied (the point of the shortcut)
+            np.testing.assert_array_equal(s.tube[k], old)
+    moved = helices.copy()
+    moved.x[:] = x
+    moved.r[:] = r
+    fresh = sc.Scene(moved, color_by=first, overlap=ov, force=force, n_sides=6, ring_stride=2)
+    if shown in before:
+        np.testing.assert_array_equal(s.tube[shown], fresh.tube[shown])
+    for name in ("force", "orientation", "radius", "overlap"):
+        s.set_color_by(name)
+        k = sc._SHOWN_ARRAY[name]
+        np.testing.assert_array_equal(s.tube[k], fresh.tube[k], err_msg=name)
+    s.set_color_by(first)
+    s.update(x + 0.5, r=r, overlap=ov * 2, force=force * 3)
+    mesh = s.mesh  # as exported: every carried array current
+    fresh.update(x + 0.5, r=r, overlap=ov * 2, force=force * 3)
+    fresh.set_color_by("force")  # another drawn array; the mesh must not depend on it
+    for k in sc.Scene._TUBE_ARRAYS:
+        np.testing.assert_array_equal(mesh[k], fresh.mesh[k], err_msg=k)
+    np.testing.assert_array_equal(mesh.points, fresh.mesh.points)

@@ -6,6 +6,8 @@
   normal is the unit offset; cap normals are the tangent.
 * Rings sit at every ``stride``-th point and at each line's end; a one-point line is a sphere: its points at
   the radius from the centre, its normals radial, its volume that of the inscribed polyhedron.
+* The ball tangents (`chain_tangents`) are those of a plain NumPy statement of the same rule, and the unit
+  tangent of a helix in closed form.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fiberstudio.tubes import ring_stride, tube_geometry, tube_topology
+from fiberstudio.tubes import chain_tangents, ring_stride, tube_geometry, tube_topology
 
 
 def enclosed_volume(points: np.ndarray, triangles: np.ndarray) -> float:
@@ -139,6 +141,8 @@ def test_ring_stride_keeps_rings_about_a_radius_apart():
     assert ring_stride(1.0, 1.0) == 1
     assert ring_stride(10.0, 0.5) == 4  # capped
     assert ring_stride(1.0, 0.0) == 1 and ring_stride(float("nan"), 1.0) == 1
+    assert ring_stride(5.0, 2.5, apart=1.5) == 3  # the live view's rings at 20,000 balls
+    assert ring_stride(5.0, 2.5, apart=0.0) == 1 and ring_stride(1.0, 1.0, apart=1e9) == 4
 
 
 def test_output_shape_is_checked():
@@ -146,3 +150,52 @@ def test_output_shape_is_checked():
     good = np.zeros((topo.n_points, 3), dtype=np.float32)
     with pytest.raises(ValueError, match="out_normals"):
         tube_geometry(topo, np.zeros((3, 3)), np.ones(3), good, good[:-1])
+
+
+def numpy_tangents(x, offsets, fallback=None):
+    """The tangent rule in whole-array NumPy: unit edges within a fiber, summed at each ball, made unit."""
+    n = len(x)
+    fid = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    e = x[1:] - x[:-1]
+    le = np.linalg.norm(e, axis=1, keepdims=True)
+    e = np.where((fid[1:] == fid[:-1])[:, None] & (le > 0), e / np.where(le > 0, le, 1.0), 0.0)
+    out = np.zeros((n, 3))
+    out[:-1] += e
+    out[1:] += e
+    ln = np.linalg.norm(out, axis=1)
+    good = ln > 1e-12
+    out[good] /= ln[good, None]
+    fb = np.tile([0.0, 0.0, 1.0], (n, 1))
+    if fallback is not None:
+        lf = np.linalg.norm(fallback, axis=1)
+        fb[lf > 0] = fallback[lf > 0] / lf[lf > 0, None]
+    out[~good] = fb[~good]
+    return out
+
+
+def test_chain_tangents_follow_the_rule_and_a_helix():
+    rng = np.random.default_rng(5)
+    lengths = [1, 2, 3, 40, 1, 7, 25]
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    x = rng.normal(size=(offsets[-1], 3)) * 3
+    x[10] = x[9]  # a zero-length edge
+    x[13] = x[11]  # folded straight back at ball 12: its two unit edges cancel
+    fb = rng.normal(size=x.shape)
+    fb[0] = 0.0  # a single ball with no fallback direction: +z
+    got = chain_tangents(x, offsets, fb)
+    np.testing.assert_allclose(got, numpy_tangents(x, offsets, fb), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(got[0], [0.0, 0.0, 1.0])
+    for i in (46, 12):  # the other single ball, and the fold
+        np.testing.assert_allclose(got[i], fb[i] / np.linalg.norm(fb[i]), atol=1e-15)
+    unit = lambda v: v / np.linalg.norm(v)  # noqa: E731
+    np.testing.assert_allclose(got[9], unit(x[9] - x[8]), atol=1e-15)  # beside a zero edge: the other edge
+    np.testing.assert_allclose(got[10], unit(x[11] - x[10]), atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-14)
+    np.testing.assert_allclose(chain_tangents(x, offsets), numpy_tangents(x, offsets), rtol=0, atol=1e-15)
+    # a helix, 60 points: the chord directions converge on the analytic tangent
+    t = np.linspace(0.0, 6.0, 600)
+    hx = np.stack([np.cos(t), np.sin(t), 0.5 * t], axis=1)
+    tan = np.stack([-np.sin(t), np.cos(t), np.full_like(t, 0.5)], axis=1) / np.sqrt(1.25)
+    np.testing.assert_allclose(chain_tangents(hx, np.array([0, 600]))[1:-1], tan[1:-1], atol=1e-4)
+    with pytest.raises(ValueError, match="offsets"):
+        chain_tangents(x, offsets[:-1])

@@ -21,11 +21,12 @@ from PySide6 import QtCore, QtWidgets
 __all__ = ["FiberView"]
 
 VIEW_NAMES = (("iso", "Iso"), ("x", "X"), ("y", "Y"), ("z", "Z"))
-LIVE_SIDES_BALLS = 10_000  # above this many balls the tubes have 8 sides and rings about a radius apart
+LIVE_SIDES_BALLS = 10_000  # above this many balls the tubes have 8 sides and rings about 1.5 radii apart
+LIVE_RINGS_APART = 1.5  # radii
 # a live frame (scene update + render) costing the GUI thread more than this, over the last second, lowers the
-# detail: the window leaves at least 12 ms of event loop after a frame (MIN_IDLE_SECONDS) and polls every 5 ms,
-# so 33 ms of frame cost is what 20 frames per second (50 ms each) allow
-FRAME_BUDGET_SECONDS = 0.033
+# detail: the window leaves at least 6 ms of event loop after a frame (MIN_IDLE_SECONDS) and polls every 2 ms,
+# so 40 ms of frame cost is what 20 frames per second (50 ms each) allow
+FRAME_BUDGET_SECONDS = 0.040
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}
 
@@ -157,14 +158,17 @@ class FiberView(QtWidgets.QWidget):
         if self.scene is not None:
             for a in (self.scene.actor, self.scene.outline_actor, self.scene.scalar_bar):
                 self.plotter.remove_actor(a, render=False)
-        # big systems: 8 tube sides instead of 12 and rings about a radius apart instead of at every ball,
-        # a third of the triangles per frame with the same look at the scale a whole window is seen at
+        # big systems: 8 tube sides instead of 12 and rings about 1.5 radii apart instead of at every ball, a
+        # fifth of the triangles per frame with the same look at the scale a whole window is seen at (Table I's
+        # chains, balls r/2 apart, at 20,000 balls: 124,000 triangles, 21-23 frames a second while packing under
+        # Mesa llvmpipe on 2 cores, where rings a radius apart, 172,000 triangles, gave 18-19)
         sides, stride = 12, 1
         if system.n_balls > LIVE_SIDES_BALLS:
             sides = 8
             d = np.asarray(system.d_orig, dtype=np.float64)
             d = d[d > 0]  # bond lengths (0 where a fiber ends)
-            stride = ring_stride(float(np.median(system.r)), float(np.median(d)) if d.size else 0.0)
+            stride = ring_stride(float(np.median(system.r)), float(np.median(d)) if d.size else 0.0,
+                                 apart=LIVE_RINGS_APART)
         self.detail = (sides, stride)
         self.coarse = (6, 2 * stride)  # the live level below: about a third of the triangles
         self.scene = Scene(system, color_by=self.color_by, mode=self.mode, balls=self.balls,

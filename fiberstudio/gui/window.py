@@ -42,10 +42,12 @@ __all__ = ["MainWindow"]
 # MIN_FRAME_SECONDS have passed since the last frame began (at most about 28 frames per second, the rest of
 # the time goes to the packing) and MIN_IDLE_SECONDS since it ended: a slow frame is not followed at once by
 # the next one, so the event loop serves input and other timers in between. Otherwise it polls every FRAME_MS.
+# (With a 12 ms idle gap and a 5 ms poll, frames costing 30 ms came every 47 ms, 20 a second at 20,000 balls;
+# with 6 and 2 ms, every 37-41 ms. 6 ms still serves a pass of input and due timers between frames.)
 FRAME_MS = 40
-RUN_POLL_MS = 5
+RUN_POLL_MS = 2
 MIN_FRAME_SECONDS = 0.035
-MIN_IDLE_SECONDS = 0.012
+MIN_IDLE_SECONDS = 0.006
 # While a run goes on, Python's thread switch interval (5 ms by default). VTK lets go of the GIL inside its
 # calls and takes it back for each return and callback; with the worker running Python between its kernels,
 # every take-back could wait a whole interval, and a frame makes dozens: 90-150 ms renders were seen.

@@ -118,6 +118,7 @@ def render_image(system: FiberSystem, *, color_by: str = "fiber", mode: str = "u
         plotter.set_background(background)
         scene.add_to(plotter)
         setup_camera(plotter, scene, view, parallel)
+        scene.order_for_camera(plotter.camera.position)  # the same picture, fewer hidden fragments shaded
         img = plotter.screenshot(return_img=True)
     finally:
         plotter.close()

@@ -427,3 +427,72 @@ def test_live_updates_copy_only_the_drawn_array_and_the_rest_catch_up(helices, f
     for k in sc.Scene._TUBE_ARRAYS:
         np.testing.assert_array_equal(mesh[k], fresh.mesh[k], err_msg=k)
     np.testing.assert_array_equal(mesh.points, fresh.mesh.points)
+
+
+def _triangles(scene) -> np.ndarray:
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    return vtk_to_numpy(scene.tube.GetPolys().GetConnectivityArray()).reshape(-1, 3)
+
+
+def _sorted_rows(tri: np.ndarray) -> np.ndarray:
+    t = np.sort(np.asarray(tri).reshape(-1, 3), axis=1)
+    return t[np.lexsort(t.T[::-1])]
+
+
+@pytest.mark.parametrize("mode", sc.DISPLAY_MODES)
+def test_tubes_ordered_for_the_camera_are_the_same_triangles_nearest_first(helices, mode):
+    s = sc.Scene(helices, mode=mode, n_sides=6, ring_stride=2)
+    built = _triangles(s).copy()
+    np.testing.assert_array_equal(built, s._topo.triangles)
+    eye = np.array([40.0, -25.0, 30.0])
+    s.order_for_camera(eye)
+
+    def tube_order(scene):
+        """The tubes in the order their triangles come, and the distance of each from the eye."""
+        topo = scene._topo
+        tri = _triangles(scene).copy()
+        q = tri[:, 0] // topo.n_sides
+        nr = topo.ring_src.size
+        tube = np.where(q < nr, np.searchsorted(topo.ring_starts, q, side="right") - 1, (q - nr) // 2)
+        firsts = tube[np.r_[True, tube[1:] != tube[:-1]]]
+        assert len(firsts) == len(set(firsts)) == topo.ring_starts.size - 1  # each tube in one run
+        pts = np.asarray(scene.lines.points, dtype=np.float64)
+        mid = np.array([pts[topo.ring_src[a:b]].mean(axis=0) for a, b in zip(topo.ring_starts[:-1],
+                                                                              topo.ring_starts[1:])])
+        return tri, np.linalg.norm(mid[firsts] - eye, axis=1)
+
+    tri, dist = tube_order(s)
+    assert np.all(np.diff(dist) >= -1e-9)  # nearest first
+    np.testing.assert_array_equal(_sorted_rows(tri), _sorted_rows(built))
+    # kept through a live update (in wrapped mode a rebuild of the topology), and undone by None
+    s.update(helices.x + np.array([0.3, 0.1, -0.2]))
+    tri2, dist2 = tube_order(s)
+    assert np.all(np.diff(dist2) >= -1e-9)
+    np.testing.assert_array_equal(_sorted_rows(tri2), _sorted_rows(s._topo.triangles))
+    s.order_for_camera(None)
+    np.testing.assert_array_equal(_triangles(s), s._topo.triangles)
+
+
+def test_the_ordered_tubes_render_the_same_picture(helices):
+    """Drawn nearest first and without the alpha test, the opaque tubes give the picture of the built order."""
+    from fiberstudio.render import setup_camera
+
+    s = sc.Scene(helices, n_sides=8)
+    p = pv.Plotter(off_screen=True, window_size=(240, 180))
+    try:
+        s.add_to(p)
+        setup_camera(p, s, "iso")
+        a = np.asarray(p.screenshot(return_img=True), dtype=np.int16)
+        s.order_for_camera(p.camera.position)
+        b = np.asarray(p.screenshot(return_img=True), dtype=np.int16)
+        s.order_for_camera(-np.asarray(p.camera.position))  # farthest first: the same picture again
+        c = np.asarray(p.screenshot(return_img=True), dtype=np.int16)
+        s.actor.GetShaderProperty().ClearAllFragmentShaderReplacements()  # VTK's own shader, alpha test included
+        d = np.asarray(p.screenshot(return_img=True), dtype=np.int16)
+    finally:
+        p.close()
+    assert (a != a[0, 0]).any(axis=2).mean() > 0.03  # fibers in the picture
+    for other in (b, c, d):
+        differ = (np.abs(a - other).max(axis=2) > 8).mean()
+        assert differ < 0.002, differ  # depth ties at most

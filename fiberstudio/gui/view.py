@@ -2,16 +2,17 @@
 
 The scene is built once per system (``Scene(system, ...)``) and then moved in place with
 ``Scene.update(x, r, overlap, force)`` from the worker's snapshots; the GUI thread never computes the
-per-ball overlap itself (it comes with the snapshot). Big systems get 8-sided tubes with rings about a
-radius apart. While a run goes on and frames still come slower than 20 per second because of the GUI (large
-systems on software OpenGL, a busy machine), the view lowers the detail a step at a time: coarser tubes
-(6 sides, rings further apart), then the live centre lines in the same colours. Full detail comes back as
-soon as the run stops.
+per-ball overlap itself (it comes with the snapshot). Big systems get 8-sided tubes with rings about 1.5
+radii apart; the tubes are drawn nearest the camera first. While a run goes on and frames still come slower
+than 20 per second (large systems on software OpenGL, a busy machine), the view lowers the detail a step at a
+time: coarser tubes (6 sides, rings further apart), then the live centre lines in the same colours. Full
+detail comes back as soon as the run stops.
 """
 
 from __future__ import annotations
 
 import time
+import weakref
 from collections import deque
 from typing import Any
 
@@ -113,6 +114,8 @@ class FiberView(QtWidgets.QWidget):
         self.coarse = (6, 2)
 
         self.scene: Any = None
+        # the scene (weakly) and the eye of the tube order
+        self._ordered: tuple[Any, tuple[float, ...] | None] = (None, None)
         self.gen = -1
         self._box: np.ndarray | None = None
         self.frame_times_full: deque = deque(maxlen=64)
@@ -272,11 +275,26 @@ class FiberView(QtWidgets.QWidget):
             return
         self.render_pending = False
         t0 = time.perf_counter()
+        self._order_tubes()
         self.plotter.render()
         now = time.perf_counter()
         self.frame_times.append(now - t0)
         self.frames.append(now)
         self.frame_count += 1
+
+    def _order_tubes(self) -> None:
+        """Draw the tubes nearest the camera first (`Scene.order_for_camera`), again whenever the camera moved.
+
+        The same picture; llvmpipe then shades far fewer hidden fragments (at 20,000 balls a frame costs 24-27
+        instead of 30-37 ms). The camera moved by the mouse is caught at the next frame drawn here.
+        """
+        sc = self.scene
+        if sc is None or sc.balls:
+            return
+        eye = tuple(self.plotter.renderer.GetActiveCamera().GetPosition())
+        if self._ordered[0] is None or sc is not self._ordered[0]() or eye != self._ordered[1]:
+            sc.order_for_camera(eye)
+            self._ordered = (weakref.ref(sc), eye)  # weak: a replaced scene is freed at once
 
     def fps(self) -> float:
         if len(self.frames) < 2:

@@ -588,10 +588,15 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
     monkeypatch.setattr(view_mod, "time", types.SimpleNamespace(perf_counter=tick))
     v.set_live(True)
     cheap, slow = view_mod.FRAME_BUDGET_SECONDS / 3, view_mod.FRAME_BUDGET_SECONDS * 2
-    for seq in range(12):  # cheap frames (slow only because of the packing): nothing changes
+    grace = int(view_mod.LIVE_GRACE_SECONDS / 0.1) - 1
+    assert grace >= 6  # enough slow frames, over enough time, to step down if they were judged
+    for seq in range(grace):  # the run's first second: slow frames are not judged
+        v.note_frame(seq, cost=slow)
+    assert not v.coarsened and not v.preview
+    for seq in range(grace, grace + 12):  # cheap frames (slow only because of the packing): nothing changes
         v.note_frame(seq, cost=cheap)
     assert not v.coarsened and not v.preview
-    seq = 12
+    seq = grace + 12
     while not v.coarsened and seq < 40:  # slow frames: a step down once they are most of the last second
         v.note_frame(seq, cost=slow)
         seq += 1

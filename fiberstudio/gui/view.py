@@ -28,6 +28,9 @@ LIVE_RINGS_APART = 1.5  # radii
 # detail: the window leaves at least 6 ms of event loop after a frame (MIN_IDLE_SECONDS) and polls every 2 ms,
 # so 40 ms of frame cost is what 20 frames per second (50 ms each) allow
 FRAME_BUDGET_SECONDS = 0.040
+# the first second of a run is not judged: at 20,000 balls its frames cost 37-74 ms against 31-35 later (the
+# packing's first steps rebuild the neighbour list nearly every step), which stepped the detail down every run
+LIVE_GRACE_SECONDS = 1.0
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}
 
@@ -123,6 +126,7 @@ class FiberView(QtWidgets.QWidget):
         self.frames: deque = deque(maxlen=60)
         self.frame_count = 0
         self.live = False
+        self._live_since = 0.0
         self.render_pending = False  # a change waits for its render (`request_render`)
 
         self.color_combo.currentTextChanged.connect(self._color_changed)
@@ -203,6 +207,9 @@ class FiberView(QtWidgets.QWidget):
     def set_live(self, live: bool) -> None:
         """A run started (True) or stopped (False); full detail comes back when it stops."""
         self.live = live
+        if live:
+            self._live_since = time.perf_counter()
+            self.frame_times_full.clear()
         if not live and (self.preview or self.coarsened):
             self._set_preview(False)
             self._set_coarse(False)
@@ -211,9 +218,10 @@ class FiberView(QtWidgets.QWidget):
     def note_frame(self, seq: int, cost: float | None = None) -> None:
         """A frame of snapshot ``seq`` was drawn while a run goes on, costing the GUI thread ``cost`` seconds.
 
-        ``cost`` defaults to the last `update_snapshot` (scene update and render). If, over the last second,
-        the median frame cost the GUI thread more than `FRAME_BUDGET_SECONDS` (so it cannot draw 20 frames
-        per second whatever the packing does), the live view lowers its detail until the run stops: first
+        ``cost`` defaults to the last `update_snapshot` (scene update and render). If, over the last second
+        (and from `LIVE_GRACE_SECONDS` after the run started on), the median frame cost the GUI thread more
+        than `FRAME_BUDGET_SECONDS` (so it cannot draw 20 frames per second whatever the packing does), the
+        live view lowers its detail until the run stops: first
         coarser tubes (tube mode only), then the centre lines (same colours). On a GPU the tubes of 20,000
         balls render in a few ms and this never triggers; with software OpenGL (Mesa llvmpipe under Xvfb) on
         a busy 2-core machine it can.
@@ -221,6 +229,8 @@ class FiberView(QtWidgets.QWidget):
         if self.scene is None or not self.live or self.preview:
             return
         now = time.perf_counter()
+        if now - self._live_since < LIVE_GRACE_SECONDS:
+            return
         fr = self.frame_times_full
         fr.append((now, self.last_cost if cost is None else float(cost)))
         while len(fr) > 2 and now - fr[0][0] > 1.0:

@@ -7,7 +7,8 @@ view's frames per second, the GUI-thread cost and spacing of the frames (medians
 second, the longest stall of a 10 ms GUI-thread heartbeat (and the 99th percentile of its gaps; also the
 longest stalls while the window starts and warms the kernels up, and while it generates the system), the tube
 detail drawn, how long a pause took to stop the packing, and whether the live view lowered its detail
-(coarser tubes, then centre lines; it does when a frame costs the GUI thread more than 33 ms).
+(coarser tubes, then centre lines; it does when, after the run's first second, frames cost the GUI thread more than
+40 ms).
 ``--full-detail`` keeps the full tubes (no lowering) to measure them alone.
 """
 

@@ -719,18 +719,13 @@ class Scene:
             return
         if self._tube_stale:
             arrays, names, self._tube_stale = True, None, False
-        if arrays and names is not None and not names:
-            arrays = False
         pd = lines.GetPointData()
         if topo.n_points:
             tube_geometry(topo, vtk_to_numpy(lines.GetPoints().GetData()), vtk_to_numpy(pd.GetArray("radius")),
                           v["points"], v["Normals"])
         tpd = self.tube.GetPointData()
         if arrays:
-            for k in names or self._TUBE_ARRAYS:
-                np.take(vtk_to_numpy(pd.GetArray(k)), topo.point_src, axis=0, out=v[k])
-                tpd.GetArray(k).Modified()
-            self._tube_stale_arrays.difference_update(names or self._TUBE_ARRAYS)
+            self._copy_tube_arrays(self._TUBE_ARRAYS if names is None else tuple(names))
         self.tube.GetPoints().Modified()
         tpd.GetNormals().Modified()
         self.tube.Modified()

@@ -166,9 +166,9 @@ class FiberView(QtWidgets.QWidget):
             for a in (self.scene.actor, self.scene.outline_actor, self.scene.scalar_bar):
                 self.plotter.remove_actor(a, render=False)
         # big systems: 8 tube sides instead of 12 and rings about 1.5 radii apart instead of at every ball, a
-        # fifth of the triangles per frame with the same look at the scale a whole window is seen at (Table I's
-        # chains, balls r/2 apart, at 20,000 balls: 124,000 triangles, 21-23 frames a second while packing under
-        # Mesa llvmpipe on 2 cores, where rings a radius apart, 172,000 triangles, gave 18-19)
+        # quarter of the triangles per frame with the same look at the scale a whole window is seen at (Table I's
+        # chains, balls r/2 apart, at 20,000 balls: 124,000 triangles, 19-22 frames a second while packing under
+        # Mesa llvmpipe on 2 cores, where rings a radius apart, 172,000 triangles, gave 16-19.5)
         sides, stride = 12, 1
         if system.n_balls > LIVE_SIDES_BALLS:
             sides = 8
@@ -177,7 +177,7 @@ class FiberView(QtWidgets.QWidget):
             stride = ring_stride(float(np.median(system.r)), float(np.median(d)) if d.size else 0.0,
                                  apart=LIVE_RINGS_APART)
         self.detail = (sides, stride)
-        self.coarse = (6, 2 * stride)  # the live level below: about a third of the triangles
+        self.coarse = (6, 2 * stride)  # the live level below: about two fifths of the triangles
         self.scene = Scene(system, color_by=self.color_by, mode=self.mode, balls=self.balls,
                            overlap=snap.overlap, force=snap.force, n_sides=sides, ring_stride=stride)
         self.scene.add_to(self.plotter)
@@ -221,10 +221,9 @@ class FiberView(QtWidgets.QWidget):
         ``cost`` defaults to the last `update_snapshot` (scene update and render). If, over the last second
         (and from `LIVE_GRACE_SECONDS` after the run started on), the median frame cost the GUI thread more
         than `FRAME_BUDGET_SECONDS` (so it cannot draw 20 frames per second whatever the packing does), the
-        live view lowers its detail until the run stops: first
-        coarser tubes (tube mode only), then the centre lines (same colours). On a GPU the tubes of 20,000
-        balls render in a few ms and this never triggers; with software OpenGL (Mesa llvmpipe under Xvfb) on
-        a busy 2-core machine it can.
+        live view lowers its detail until the run stops: first coarser tubes (tube mode only), then the centre
+        lines (same colours). On a GPU the tubes of 20,000 balls render in a few ms and this never triggers;
+        with software OpenGL (Mesa llvmpipe under Xvfb) on a busy 2-core machine it can.
         """
         if self.scene is None or not self.live or self.preview:
             return
@@ -295,7 +294,7 @@ class FiberView(QtWidgets.QWidget):
     def _order_tubes(self) -> None:
         """Draw the tubes nearest the camera first (`Scene.order_for_camera`), again whenever the camera moved.
 
-        The same picture; llvmpipe then shades far fewer hidden fragments (at 20,000 balls a frame costs 24-27
+        The same picture; llvmpipe then shades far fewer hidden fragments (at 20,000 balls a render costs 25-28
         instead of 30-37 ms). The camera moved by the mouse is caught at the next frame drawn here.
         """
         sc = self.scene

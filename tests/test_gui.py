@@ -593,11 +593,12 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
     for seq in range(grace):  # the run's first second: slow frames are not judged
         v.note_frame(seq, cost=slow)
     assert not v.coarsened and not v.preview
-    for seq in range(grace, grace + 12):  # cheap frames (slow only because of the packing): nothing changes
+    window = int(view_mod.LIVE_WINDOW_SECONDS / 0.1)  # frames in the ladder's window
+    for seq in range(grace, grace + window + 2):  # cheap frames (slow only because of the packing): no change
         v.note_frame(seq, cost=cheap)
     assert not v.coarsened and not v.preview
-    seq = grace + 12
-    while not v.coarsened and seq < 40:  # slow frames: a step down once they are most of the last second
+    seq = grace + window + 2
+    while not v.coarsened and seq < grace + 3 * window:  # slow frames: a step down once most of the window
         v.note_frame(seq, cost=slow)
         seq += 1
     assert v.coarsened and not v.preview
@@ -605,7 +606,7 @@ def test_live_view_lowers_detail_when_frames_are_slow_and_restores_it(win, qtbot
     assert sc.tube.n_cells < full_tris / 2
     v.note_frame(seq, cost=slow)  # the next frame does not step down again at once
     assert not v.preview
-    for later in range(seq + 1, seq + 30):
+    for later in range(seq + 1, seq + 2 * window):
         v.note_frame(later, cost=slow)
     assert v.preview and bool(v.line_actor.GetVisibility()) and not bool(sc.actor.GetVisibility())
     v.set_live(False)

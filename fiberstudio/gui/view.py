@@ -24,13 +24,16 @@ __all__ = ["FiberView"]
 VIEW_NAMES = (("iso", "Iso"), ("x", "X"), ("y", "Y"), ("z", "Z"))
 LIVE_SIDES_BALLS = 10_000  # above this many balls the tubes have 8 sides and rings about 1.5 radii apart
 LIVE_RINGS_APART = 1.5  # radii
-# a live frame (scene update + render) costing the GUI thread more than this, over the last second, lowers the
-# detail: the window leaves at least 6 ms of event loop after a frame (MIN_IDLE_SECONDS) and polls every 2 ms,
-# so 40 ms of frame cost is what 20 frames per second (50 ms each) allow
+# a live frame (scene update + render) costing the GUI thread more than this, as the median over the last
+# LIVE_WINDOW_SECONDS, lowers the detail: the window leaves at least 6 ms of event loop after a frame
+# (MIN_IDLE_SECONDS) and polls every 2 ms, so 40 ms of frame cost is what 20 frames per second (50 ms each) allow
 FRAME_BUDGET_SECONDS = 0.040
 # the first second of a run is not judged: at 20,000 balls its frames cost 37-74 ms against 31-35 later (the
 # packing's first steps rebuild the neighbour list nearly every step), which stepped the detail down every run
 LIVE_GRACE_SECONDS = 1.0
+# the median is over 2 s: over 1 s, a noisy second stepped full detail (22 fps held) down in 6 of 8 runs; over
+# 2 s it stepped down in 1 of 5 (21,000 balls, Xvfb, this 2-core machine)
+LIVE_WINDOW_SECONDS = 2.0
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}
 
@@ -218,12 +221,12 @@ class FiberView(QtWidgets.QWidget):
     def note_frame(self, seq: int, cost: float | None = None) -> None:
         """A frame of snapshot ``seq`` was drawn while a run goes on, costing the GUI thread ``cost`` seconds.
 
-        ``cost`` defaults to the last `update_snapshot` (scene update and render). If, over the last second
-        (and from `LIVE_GRACE_SECONDS` after the run started on), the median frame cost the GUI thread more
-        than `FRAME_BUDGET_SECONDS` (so it cannot draw 20 frames per second whatever the packing does), the
-        live view lowers its detail until the run stops: first coarser tubes (tube mode only), then the centre
-        lines (same colours). On a GPU the tubes of 20,000 balls render in a few ms and this never triggers;
-        with software OpenGL (Mesa llvmpipe under Xvfb) on a busy 2-core machine it can.
+        ``cost`` defaults to the last `update_snapshot` (scene update and render). If, over the last
+        `LIVE_WINDOW_SECONDS` (and from `LIVE_GRACE_SECONDS` after the run started on), the median frame
+        cost the GUI thread more than `FRAME_BUDGET_SECONDS` (so it cannot draw 20 frames per second whatever
+        the packing does), the live view lowers its detail until the run stops: first coarser tubes (tube mode
+        only), then the centre lines (same colours). On a GPU the tubes of 20,000 balls render in a few ms and
+        this never triggers; with software OpenGL (Mesa llvmpipe under Xvfb) on a busy 2-core machine it can.
         """
         if self.scene is None or not self.live or self.preview:
             return
@@ -232,9 +235,9 @@ class FiberView(QtWidgets.QWidget):
             return
         fr = self.frame_times_full
         fr.append((now, self.last_cost if cost is None else float(cost)))
-        while len(fr) > 2 and now - fr[0][0] > 1.0:
+        while len(fr) > 2 and now - fr[0][0] > LIVE_WINDOW_SECONDS:
             fr.popleft()
-        if len(fr) < 4 or now - fr[0][0] < 0.6:
+        if len(fr) < 4 or now - fr[0][0] < 0.6 * LIVE_WINDOW_SECONDS:
             return
         if float(np.median([c for _, c in fr])) > FRAME_BUDGET_SECONDS:
             if not self.coarsened and not self.balls:

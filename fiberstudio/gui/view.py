@@ -32,7 +32,7 @@ FRAME_BUDGET_SECONDS = 0.040
 # packing's first steps rebuild the neighbour list nearly every step), which stepped the detail down every run
 LIVE_GRACE_SECONDS = 1.0
 # the median is over 2 s: over 1 s, a noisy second stepped full detail (22 fps held) down in 6 of 8 runs; over
-# 2 s it stepped down in 1 of 5 (21,000 balls, Xvfb, this 2-core machine)
+# 2 s it stepped down in 1 of 8 (21,000 balls, Xvfb, this 2-core machine)
 LIVE_WINDOW_SECONDS = 2.0
 COLOR_LABELS = {"fiber": "fiber", "orientation": "orientation", "overlap": "overlap", "force": "force",
                 "radius": "radius"}

@@ -281,6 +281,8 @@ def _ball_overlaps(p, x, r, box, fiber_id, offsets, related_path, softshell, dim
             if d2 >= reach * reach:
                 continue
             ov = reach - math.sqrt(d2)
+            if ov <= 0.0:
+                continue  # d2 below reach^2 by rounding only: the balls touch, they do not overlap
             if ov > best:
                 best = ov
             if q > p:

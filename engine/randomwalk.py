@@ -7,7 +7,6 @@ import math
 import numpy as np
 from numba import njit, prange
 from scipy import special
-from scipy.signal import lfilter
 
 from engine import distributions, tuning
 from engine.config import MAX_BALLS, MAX_BALLS_TEXT, Config, ball_count_key, ball_count_reason
@@ -182,6 +181,21 @@ def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator],
     return np.concatenate(ls), np.concatenate(rs)
 
 
+
+@njit(nogil=True, cache=True)
+def ar1_filter(xi: np.ndarray, a: float, c: float) -> np.ndarray:
+    """The AR(1) recursion ``e[0] = c xi[0]``, ``e[n] = a e[n-1] + c xi[n]``.
+
+    The bits of ``scipy.signal.lfilter([c], [1, -a], xi)`` (its transposed direct form computes the same two
+    products and one sum per sample), without importing ``scipy.signal`` (0.7 s at start-up).
+    """
+    e = np.empty_like(xi)
+    prev = 0.0
+    for n in range(xi.shape[0]):
+        prev = a * prev + c * xi[n]
+        e[n] = prev
+    return e
+
 class _PointRadii:
     """Draws the smooth radius sequences of ``per_point`` chains, one chain after the other.
 
@@ -209,7 +223,7 @@ class _PointRadii:
         while True:
             xi = rng.standard_normal(n)
             xi[0] /= math.sqrt(1.0 - a * a)  # stationary start
-            e = lfilter([math.sqrt(1.0 - a * a)], [1.0, -a], xi)
+            e = ar1_filter(xi, a, math.sqrt(1.0 - a * a))
             r = distributions.ppf(self.spec, special.ndtr(e))
             steps = np.cumsum(r[1:] * 0.5)
             # number of steps: the count k whose polyline length is closest to l

@@ -14,7 +14,7 @@ HELP = "reproduce the paper's Table I and Figs. 1, 6-10 (tables as Markdown/CSV,
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from fiberstudio.reproduce import NAMES
-    from fiberstudio.reproduce.packing import SCHEDULES
+    from engine.schedule import SCHEDULES
 
     p = subparsers.add_parser("reproduce", help=HELP, description=HELP + ".")
     p.add_argument("name", choices=NAMES + ("all", "run"), metavar="NAME",
@@ -56,7 +56,7 @@ def _run(args: argparse.Namespace) -> int:
     from engine.errors import ConfigError
     from fiberstudio.commands.common import set_threads
     from fiberstudio.reproduce import NAMES, module
-    from fiberstudio.reproduce.packing import SCHEDULES
+    from engine.schedule import SCHEDULES
 
     set_threads(args.threads)
     protos = None

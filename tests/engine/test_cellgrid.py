@@ -104,6 +104,29 @@ def test_pair_at_exact_cutoff_is_excluded():
     assert CellGrid(x, box, 2.0).pairs().tolist() == [[0, 2], [1, 2]]
 
 
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_touching_balls_are_not_an_overlapping_pair(parallel):
+    """A distance whose square is below (r_p + r_q)^2 by rounding only, with sqrt equal to r_p + r_q, is contact,
+    not overlap: it is counted nowhere (the report once said "max overlap 0 (1 pairs)" after the end step)."""
+    from engine.cellgrid import find_overlaps
+
+    rp = 2.0924042183036358
+    reach = rp + rp
+    a, b = 2.5083568042893307, 3.3497414517354636
+    d2 = a * a + b * b
+    assert d2 < reach * reach and math.sqrt(d2) == reach  # the rounding case this test is about
+    box = np.array([40.0, 40.0, 40.0])
+    r = np.array([rp, rp])
+    offsets = np.array([0, 1, 2])
+    for q in ([a, b, 0.0], [a * (1 - 1e-9), b * (1 - 1e-9), 0.0]):
+        x = np.array([[0.0, 0.0, 0.0], q])
+        got = find_overlaps(x, r, box, offsets, pairs=True, parallel=parallel)
+        want = reach - float(np.linalg.norm(x[1] - x[0]))  # the independent distance
+        assert int(got.partners.sum()) == int(want > 0.0) == len(got.pairs)
+        assert float(got.per_ball.max()) == max(want, 0.0)
+
+
 def test_window_below_twice_cutoff_is_an_error():
     with pytest.raises(ConfigError) as e:
         grid_dims(np.array([10.0, 3.9, 10.0]), 2.0)

@@ -248,6 +248,21 @@ def test_per_point_radii_smooth_with_requested_marginal():
     assert np.std(s.r[fiber_slices(s)[0]]) > 0.01
 
 
+def test_ar1_filter_has_the_bits_of_scipy_lfilter():
+    """The per_point radii's AR(1) recursion against scipy's linear filter (the reference it replaced)."""
+    from scipy.signal import lfilter
+
+    from engine.randomwalk import ar1_filter
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(1, 400))
+        a = float(rng.uniform(0.0, 0.9999))
+        xi = rng.standard_normal(n) * rng.uniform(0.1, 100.0)
+        c = math.sqrt(1.0 - a * a)
+        np.testing.assert_array_equal(ar1_filter(xi, a, c), lfilter([c], [1.0, -a], xi))
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # determinism
 

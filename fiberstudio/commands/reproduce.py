@@ -13,8 +13,8 @@ HELP = "reproduce the paper's Table I and Figs. 1, 6-10 (tables as Markdown/CSV,
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from fiberstudio.reproduce import NAMES
     from engine.schedule import SCHEDULES
+    from fiberstudio.reproduce import NAMES
 
     p = subparsers.add_parser("reproduce", help=HELP, description=HELP + ".")
     p.add_argument("name", choices=NAMES + ("all", "run"), metavar="NAME",
@@ -54,9 +54,9 @@ def _output_error(e: OSError, out: str) -> Exception:
 
 def _run(args: argparse.Namespace) -> int:
     from engine.errors import ConfigError
+    from engine.schedule import SCHEDULES
     from fiberstudio.commands.common import set_threads
     from fiberstudio.reproduce import NAMES, module
-    from engine.schedule import SCHEDULES
 
     set_threads(args.threads)
     protos = None

@@ -1,6 +1,6 @@
 """The realistic-input suite (issue 19): configurations unlike the paper's, packed with the defaults.
 
-It spans radius 0.5-5, windows 20-200 (cubic and not), aspect ratio 3-60, beta 0.05-20, kappa2 10-300, the
+It spans radius 0.5-5, windows 20-200 (cubic and not), aspect ratio 3-60, beta 0.05-20, kappa2 10-1000, the
 three radius modes with distributions, and volume fractions 0.1-0.51. ``tests/engine/test_realistic.py`` packs the
 small versions in ``make test``; ``python -m benchmarks --only realistic`` packs them larger (every window side
 times ``BENCH_SCALE``: about 4x the balls) and prints each case's time to converge and its steps against the
@@ -68,6 +68,17 @@ CASES: dict[str, dict] = {
     "r5-window200": _case(44, [200.0, 200.0, 100.0], 0.25, 40.0, 5.0),
     # aspect ratio 3, aligned
     "stubby-chi3": _case(46, [36.0, 30.0, 30.0], 0.35, 12.0, 3.0, beta=0.3, kappa2=30.0),
+    # stiff short fibers (kappa2 = 1000, joints of about 2.6 degrees), per_point gamma radii: the paper's first
+    # steps kink them, auto's restart round keeps them
+    "stiff-k2-1000": _case(61, 25.0, 0.33, 5.0, {"dist": "gamma", "mean": 0.85, "sd": 0.17}, beta=1.85, axis="y",
+                           kappa1=3.0, kappa2=1000.0, mode="per_point"),
+    # thick stiff fibers (kappa2 = 640) with per_point lognormal radii in a large window, aligned
+    "stiff-thick-k2-640": _case(62, 171.66, 0.125, 23.5, {"dist": "lognormal", "mean": 4.78, "sd": 0.86},
+                                beta=0.112, kappa1=0.0, kappa2=640.0, mode="per_point"),
+    # short planar fibers of uniform lengths, kappa2 = 430
+    "stiff-planar-k2-430": _case(63, 44.47, 0.2, {"dist": "uniform", "low": 4.06, "high": 9.48},
+                                 {"dist": "normal", "mean": 1.48, "sd": 0.36}, beta=7.7, axis="y", kappa1=3.0,
+                                 kappa2=430.0, mode="per_point"),
 }
 
 

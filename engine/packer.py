@@ -198,6 +198,9 @@ class Packer:
         History so far (when resuming).
     r_generated : ndarray, optional
         Radii before any end step (defaults to the current radii).
+    x_walk : ndarray, optional
+        The random walk's centres, kept for a schedule round that starts again from the walk
+        (:meth:`restart_from_walk`; :class:`engine.runner.Runner` sets it where its schedule has one).
 
     The packer steps; it does not decide how a run ends. ``converged`` says whether the last step met the
     stop criterion (SPEC 3.6), ``failed`` whether a step gave non-finite values (``status_reason`` says
@@ -207,12 +210,13 @@ class Packer:
     """
 
     def __init__(self, system: FiberSystem, config: Config, *, step: int = 0, history: History | None = None,
-                 r_generated: np.ndarray | None = None) -> None:
+                 r_generated: np.ndarray | None = None, x_walk: np.ndarray | None = None) -> None:
         self.system = system
         self.config = config.copy()
         self.step_count = int(step)
         self.history = history if history is not None else History()
         self.r_generated = (system.r.copy() if r_generated is None else np.asarray(r_generated, dtype=np.float64))
+        self.x_walk = None if x_walk is None else np.asarray(x_walk, dtype=np.float64)
         self.converged = False
         self.failed = False
         self.status_reason = ""  # why a step failed (``failed``), for the user
@@ -423,6 +427,27 @@ class Packer:
             s.x, self._x_next = self._x_next, s.x
         self.neighbours.invalidate()
 
+    def restart_from_walk(self, pad: float = 0.0) -> None:
+        """Put every ball back where the random walk had it, with its generated radius plus ``pad``.
+
+        The step count and the history go on (a schedule's restart round); the accelerated mode's memory and
+        the neighbour list start again.
+
+        Raises
+        ------
+        RuntimeError
+            Where the walk's centres were not kept (``x_walk``) or the end step has been applied.
+        """
+        if self.x_walk is None or self.x_walk.shape != self.system.x.shape:
+            raise RuntimeError("the random walk's centres were not kept: nothing to start again from")
+        if self.end_step_done:
+            raise RuntimeError("the end step has been applied; Reset or Generate to pack again")
+        self.system.x[...] = self.x_walk
+        self.system.r[...] = self.r_generated + pad
+        self._have_prev = False
+        self.converged = False
+        self.neighbours.invalidate(radii=True)
+
     # ------------------------------------------------------------- estimators
     def record_estimators(self) -> dict:
         """Compute the estimators now and append them to the history."""
@@ -539,6 +564,8 @@ class Packer:
     def state_arrays(self) -> dict[str, np.ndarray]:
         out = self.history.to_arrays()
         out["r_generated"] = self.r_generated
+        if self.x_walk is not None:
+            out["x_walk"] = self.x_walk
         if float(self.config._data["packing"].get("momentum", 0.0)) > 0.0 and self._have_prev:
             out["x_prev"] = self._x_next  # the accelerated mode's memory: needed for an exact resume
         return out
@@ -567,7 +594,7 @@ class Packer:
         if config is None:
             config = loads_toml(meta["config_toml"], name=str(path)) if "config_toml" in meta else Config()
         pk = cls(system, config, step=int(meta.get("step", 0)), history=History.from_arrays(arrays),
-                 r_generated=arrays.get("r_generated"))
+                 r_generated=arrays.get("r_generated"), x_walk=arrays.get("x_walk"))
         pk.loaded_meta = meta
         pk.converged = bool(meta.get("converged", False))
         pk.end_step_done = bool(meta.get("end_step_done", False))

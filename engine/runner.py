@@ -137,6 +137,8 @@ class Runner:
             self.base = packer.params  # the run's own values: the config with the schedule's overrides
             self.applied: dict = dict(self.schedule.overrides)
             if packer.step_count == 0 and not packer.end_step_done:
+                if packer.x_walk is None and any(rd.restart for rd in self.rounds):
+                    packer.x_walk = packer.system.x.copy()  # a round starts again from the walk: keep it
                 self._pad()
         else:
             self._restore(_state)
@@ -214,6 +216,24 @@ class Runner:
         if not self.last_converged:
             return False
         return self.packer.overlap_now()[0] < self.acceptance_limit()
+
+    def structure_lost(self) -> bool:
+        """Whether kappa1-hat or kappa2-hat is now below its band against the random walk's (the first record of
+        the history; ``engine.report.BAND_KAPPA1`` and ``BAND_KAPPA2``)."""
+        from engine.estimators import kappa_hats
+        from engine.report import BAND_KAPPA1, BAND_KAPPA2
+
+        pk = self.packer
+        if pk.system.n_balls == 0 or not pk.history.records or pk.history.records[0].get("step") != 0:
+            return False
+        walk = pk.history.records[0]
+        k1, k2 = kappa_hats(pk.system)
+        w1, w2 = walk.get("kappa1"), walk.get("kappa2")
+        lost = False
+        for k, w, band in ((k1, w1, BAND_KAPPA1), (k2, w2, BAND_KAPPA2)):
+            if w is not None and math.isfinite(w) and w > 0 and math.isfinite(k):
+                lost = lost or k < band * w
+        return lost
 
     # ------------------------------------------------------------------------------------------ running
     def advance(self, max_steps: int | None = None, should_stop: Callable[[], bool] | None = None) -> Status:
@@ -389,12 +409,18 @@ class Runner:
             skip = "accepted"
         elif rd.when == "overlaps_left" and not (self.last_converged and not self.acceptable()):
             skip = "no overlaps left by a converged round"
+        elif rd.when == "structure_lost" and (self.acceptable() or not self.structure_lost()):
+            skip = "accepted" if self.acceptable() else "the structure is within its bands"
         elif (self.schedule.shared_budget or self.reopened) and pk.step_count >= self.max_steps:
             skip = "no steps left"
+        elif rd.restart and not self.reopened and (pk.x_walk is None or pk.x_walk.shape != pk.system.x.shape):
+            skip = "the random walk's centres were not kept"
         if skip:
             self._log(rd, pk.step_count, "skipped", {}, reason=skip)
             self.index += 1
             return False
+        if rd.restart and not self.reopened:  # packing on (reopen) goes on from where the run stopped
+            pk.restart_from_walk(self.pad)
         params = self._resolve(rd)
         if params:
             pk.set_params(**params)
@@ -477,15 +503,17 @@ class Runner:
 
     def _log(self, rd: Round, start: int, outcome: str, params: dict, **extra: Any) -> None:
         pk = self.packer
-        last = pk.last if pk.step_count > start else None
+        h = pk.history
+        # the round's last step, from the history (the same values as pk.last, which a resumed packer lacks)
+        last = len(h) and pk.step_count > start and h.step[-1] == pk.step_count
         entry = {"name": rd.name, "index": self.index, "start": start, "steps": pk.step_count - start,
                  "outcome": outcome, "params": {k: v for k, v in params.items()}}
         if outcome != "skipped" and pk.system.n_balls and not pk.failed:
             rmin = float(pk.system.r.min())
             entry["max_overlap"] = float(pk.overlap_now()[0]) / rmin  # of the configuration it ended with
-            entry["total"] = last.total if last else None
-            entry["repulsion"] = last.repulsion if last else None
-            entry["recover"] = last.recover if last else None
+            entry["total"] = h.total[-1] if last else None
+            entry["repulsion"] = h.repulsion[-1] if last else None
+            entry["recover"] = h.recover[-1] if last else None
         entry.update(extra)
         self.log.append(entry)
 

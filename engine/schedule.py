@@ -31,7 +31,12 @@ A round
         ``"not_accepted"``: only if the configuration would not pass the acceptance test now (the last round
         that ran did not meet its stop, or the largest overlap is at least ``max_overlap * r_min``);
         ``"overlaps_left"``: only if the last round that ran met its stop with the largest overlap at least
-        ``max_overlap * r_min`` (the paper's criterion met with overlaps left).
+        ``max_overlap * r_min`` (the paper's criterion met with overlaps left); ``"structure_lost"``: only if the
+        configuration would not pass the acceptance test now and its kappa1-hat or kappa2-hat is below its
+        band against the random walk (``engine.report.BAND_KAPPA1``, ``BAND_KAPPA2``).
+    ``restart``
+        start the round from the random walk again (centres and radii as generated; the steps run so far
+        still count against the budget). The runner keeps the walk's centres for it.
 
 The *honest floor* of ``max_step`` is ``2 L / (N r_min)`` (``L`` the stop limit, ``N`` the ball count):
 below it, the summed capped displacements of all balls are under the stop limit whatever the forces, so
@@ -57,7 +62,7 @@ __all__ = ["FLOOR", "Ramp", "Round", "Scale", "Schedule", "SCHEDULES", "DEFAULT_
 
 FLOOR = "floor"
 STOPS = ("net", "overlap", "steps")
-WHENS = ("always", "not_converged", "not_accepted", "overlaps_left")
+WHENS = ("always", "not_converged", "not_accepted", "overlaps_left", "structure_lost")
 BUDGET_WORDS = ("max_steps", "rest")
 DEFAULT_SCHEDULE = "auto"
 # keys a round may not set: they belong to the run, not to a round
@@ -71,6 +76,9 @@ STALL_CHECKS = 2  # ... at this many checks in a row
 # ... and of one that stops on ``overlap`` (:func:`overlap_stalled`)
 OVERLAP_STALL_WINDOW = 100  # the largest overlap's best over the last this many steps
 OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the window before
+# auto's restart round: the collective translation's gain and the factor of the run's rho
+RESTART_GAIN = 16.0
+RESTART_RHO = 3.0
 
 
 @dataclass(frozen=True)
@@ -134,9 +142,12 @@ class Round:
     stall: bool = False
     min_steps: int = 0
     when: str = "always"
+    restart: bool = False
 
     def to_toml(self) -> dict:
         d: dict = {"name": self.name, "steps": self.steps, "stop": self.stop}
+        if self.restart:
+            d["restart"] = True
         if self.target is not None:
             d["target"] = self.target
         if self.stall:
@@ -216,7 +227,13 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # to 0 over 100 steps, so the repulsion wins where the two balance with overlaps left (the paper's Fig. 4a); it ends
 # as soon as the largest overlap is below half the acceptance limit (on the realistic suite after 3-52 steps,
 # keeping the shape the paper's round restored). Where balls still rock between neighbours, settle shrinks the cap.
+# Where the paper's round is not accepted and has bent the fibers beyond the structure bands (stiff or short fibers:
+# its first steps kink joints whose walk angles are a few degrees), restart starts again from the random walk with
+# the collective translation (a pushed fiber moves away as a whole) and three times the recover weight, before the
+# same continue, push and settle (docs/schedules.md has the runs that chose the gain and the weight).
 _AUTO = (Round("paper", "80%", stall=True),
+         Round("restart", "rest", {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO)}, stall=True,
+               when="structure_lost", restart=True),
          Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
          Round("push", 300, {"rho": Ramp(0.1, 0.0, steps=100, relative=True)}, stop="overlap", when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
@@ -396,13 +413,16 @@ def _parse_round(d: Any, where: str) -> Round:
     when = d.get("when", "always")
     if when not in WHENS:
         raise ConfigError(_round_key(where, "when"), when, "must be one of " + ", ".join(repr(w) for w in WHENS))
+    restart = d.get("restart", False)
+    if not isinstance(restart, bool):
+        raise ConfigError(_round_key(where, "restart"), restart, "must be true or false")
     params = {}
     for k, v in d.items():
-        if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when"):
+        if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when", "restart"):
             continue
         params[k] = _param_value(k, where, v)
     return Round(name.strip(), steps, params, stop, None if target is None else float(target), stall,
-                 int(min_steps), when)
+                 int(min_steps), when, restart)
 
 
 def parse_schedule(d: Any, key: str = "packing.schedule") -> Schedule:

@@ -22,7 +22,7 @@ def test_the_suite_spans_the_issue_ranges():
     vfs = [c.fibers.volume_fraction for c in cfgs]
     assert min(vfs) <= 0.1 and max(vfs) >= 0.5
     k2 = [c.bending.kappa2 for c in cfgs]
-    assert min(k2) <= 10.0 and max(k2) >= 300.0
+    assert min(k2) <= 10.0 and max(k2) >= 1000.0
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -1,0 +1,169 @@
+"""Schedule rounds that start again from the random walk (``restart = true``) and auto's restart round: where the
+paper's round is not accepted and has bent the fibers below the structure bands, auto packs again from the walk
+with the collective translation. The walk is kept with the state, so a run resumes bit for bit in any round."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.realistic import config as realistic_config
+from engine.config import Config
+from engine.errors import ConfigError
+from engine.packer import Packer
+from engine.randomwalk import random_walk
+from engine.report import BAND_KAPPA1, BAND_KAPPA2
+from engine.runner import Observer, Runner
+from engine.schedule import SCHEDULES, get_schedule
+
+TWO = {"name": "two", "rounds": [
+    {"name": "a", "steps": 60, "stop": "steps"},
+    {"name": "b", "steps": 200, "stop": "steps", "restart": True, "translation_gain": 16.0, "rho": {"scale": 3.0}},
+    {"name": "c", "steps": 300, "stop": "overlap", "rho": 0.0}]}
+BASE = {"seed": 5, "window": {"size": 40.0}, "fibers": {"count": 50, "length": 20.0, "radius": 1.0},
+        "packing": {"schedule": TWO}, "estimators": {"every": 20, "voxel_size": 2.0}}
+
+
+def digest(s) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(s.x).tobytes())
+    h.update(np.ascontiguousarray(s.r).tobytes())
+    return h.hexdigest()
+
+
+def kappa_ratios(x: np.ndarray, offsets: np.ndarray, walk_x: np.ndarray) -> tuple[float, float]:
+    """kappa1-hat and kappa2-hat of ``x`` over the walk's, from SPEC 4's formulas written out per fiber."""
+    def hats(xx):
+        v1, v2 = [], []
+        for a, b in zip(offsets[:-1], offsets[1:]):
+            d = np.diff(xx[a:b], axis=0)
+            mu = d / np.linalg.norm(d, axis=1)[:, None]
+            chord = xx[b - 1] - xx[a]
+            chord = chord / np.linalg.norm(chord)
+            v1.append(((mu - chord) ** 2).sum(axis=1).mean())
+            if len(mu) > 1:
+                v2.append(((mu[1:] - mu[:-1]) ** 2).sum(axis=1).sum() / (len(mu) - 1))
+        return 1.0 / np.mean(v1), 2.0 / np.mean(v2)
+
+    k, w = hats(x), hats(walk_x)
+    return k[0] / w[0], k[1] / w[1]
+
+
+def test_a_restart_round_starts_from_the_walk(one_thread):
+    cfg = Config(BASE)
+    walk = random_walk(cfg)
+    seen = {}
+
+    class AtStart(Observer):
+        def round_started(self, runner, index, rnd):
+            s = runner.packer.system
+            seen[rnd.name] = (runner.packer.step_count, s.x.copy(), s.r.copy())
+
+    run = Runner(Packer(random_walk(cfg), cfg), observers=[AtStart()])
+    run.run()
+    step, x, r = seen["b"]
+    assert step == 60  # the steps of round a still count
+    np.testing.assert_array_equal(x, walk.x)
+    np.testing.assert_array_equal(r, walk.r)
+    assert not np.array_equal(seen["c"][1], walk.x)  # round c goes on from round b's end
+    assert [e["name"] for e in run.log] == ["a", "b", "c"] and run.log[1]["steps"] == 200
+
+
+@pytest.mark.parametrize("at", [30, 60, 150, 261])
+def test_resume_in_any_round_around_a_restart_is_bit_for_bit(tmp_path, one_thread, at):
+    """A checkpoint before the restart (it must hold the walk), at its start, inside it and after it."""
+    cfg = Config(BASE)
+    ref = Runner(Packer(random_walk(cfg), cfg))
+    ref.run()
+
+    class SaveAt(Observer):
+        def step(self, runner, rec):
+            if runner.packer.step_count == at:
+                runner.save(str(tmp_path / "ck.npz"))
+
+    Runner(Packer(random_walk(cfg), cfg), observers=[SaveAt()]).run()
+    again = Runner.load(str(tmp_path / "ck.npz"), cfg)
+    assert again.run() == ref.status
+    assert digest(again.packer.system) == digest(ref.packer.system)
+    assert again.log == ref.log
+    for k, v in ref.packer.history.to_arrays().items():
+        assert np.array_equal(again.packer.history.to_arrays()[k], v, equal_nan=True), k
+
+
+def test_a_restart_without_the_walk_is_skipped_and_says_why(one_thread):
+    cfg = Config(BASE)
+    run = Runner(Packer(random_walk(cfg), cfg))
+    run.advance(10)
+    run.packer.x_walk = None  # e.g. a state written by an older version
+    run.run()
+    b = run.log[1]
+    assert b["outcome"] == "skipped" and "walk" in b["reason"]
+
+
+def test_packing_on_after_a_restart_round_does_not_start_again(one_thread):
+    d = {**BASE, "packing": {"schedule": {"name": "one", "rounds": [
+        {"name": "a", "steps": 20, "stop": "steps"},
+        {"name": "b", "steps": 30, "stop": "steps", "restart": True}]}, "max_steps": 50}}
+    cfg = Config(d)
+    pk = Packer(random_walk(cfg), cfg)
+    run = Runner(pk)
+    assert run.run() == "not_converged"
+    x = pk.system.x.copy()
+    pk.config = pk.config.with_values({"packing.max_steps": 60})
+    run.reopen()
+    run.advance(1)
+    assert np.abs(pk.system.x - x).max() < 0.2 * float(pk.system.r.min())  # one step on, not back at the walk
+
+
+def test_restart_in_toml_round_trips_and_a_bad_value_names_the_key():
+    sched = get_schedule(TWO)
+    assert sched.rounds[1].restart and not sched.rounds[0].restart
+    assert get_schedule(sched.to_toml()).rounds == sched.rounds
+    bad = {"name": "x", "rounds": [{"name": "a", "steps": 10, "restart": "yes"}]}
+    with pytest.raises(ConfigError) as e:
+        get_schedule(bad)
+    assert e.value.key.endswith("restart") and "true or false" in str(e.value)
+    assert "restart" in [r.name for r in SCHEDULES["auto"].rounds]
+
+
+def _paper_end(cfg):
+    """The configuration where auto's paper round ended, and the runner."""
+    got = {}
+
+    class AtEnd(Observer):
+        def round_ended(self, runner, entry):
+            if entry["name"] == "paper":
+                got["x"] = runner.packer.system.x.copy()
+                got["accepted"] = runner.acceptable()
+
+    walk = random_walk(cfg)
+    run = Runner(Packer(random_walk(cfg), cfg), observers=[AtEnd()])
+    run.run()
+    return run, walk, got
+
+
+def test_auto_restarts_where_the_paper_round_bent_stiff_fibers(one_thread):
+    cfg = realistic_config("stiff-k2-1000")
+    run, walk, got = _paper_end(cfg)
+    k1, k2 = kappa_ratios(got["x"], walk.offsets, walk.x)
+    assert not got["accepted"] and (k1 < BAND_KAPPA1 or k2 < BAND_KAPPA2)  # the independent decision
+    rounds = {e["name"]: e for e in run.log}
+    assert rounds["restart"]["outcome"] != "skipped"
+    assert run.status == "converged"
+    f1, f2 = kappa_ratios(run.packer.system.x, walk.offsets, walk.x)
+    assert f2 >= BAND_KAPPA2 and f1 >= BAND_KAPPA1 and f2 > 2 * k2
+
+
+def test_auto_does_not_restart_where_the_structure_held(one_thread):
+    """The dilute case: the paper's criterion is met with overlaps left, with the fibers' shape kept."""
+    cfg = Config({"seed": 3, "window": {"size": [40.0, 200.0, 60.0]},
+                  "fibers": {"count": 40, "length": 20.0, "radius": 2.0}, "estimators": {"every": 0}})
+    run, walk, got = _paper_end(cfg)
+    k1, k2 = kappa_ratios(got["x"], walk.offsets, walk.x)
+    assert not got["accepted"] and k1 >= BAND_KAPPA1 and k2 >= BAND_KAPPA2
+    rounds = {e["name"]: e for e in run.log}
+    assert rounds["restart"]["outcome"] == "skipped" and "bands" in rounds["restart"]["reason"]
+    assert math.isfinite(run.packer.step_count) and run.status == "converged"

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from engine import distributions
+from engine.bands import BAND_BETA, BAND_BETA_PLANAR, BAND_KAPPA1, BAND_KAPPA2, BAND_VOLUME_FRACTION
 from engine.config import Config
 from engine.contacts import contact_summary, find_contacts, smallest_gap
 from engine.estimators import ESTIMATOR_KEYS, estimate, orientation_tensor
@@ -55,12 +56,7 @@ def requested_tensor(cfg: Config) -> list[list[float]]:
     return beta_tensor(float(cfg.orientation.beta), cfg.axis).tolist()
 
 
-# the structure bands of SPEC 3.8 / docs/schedules.md: what a packing may lose against its random walk
-BAND_KAPPA2 = 0.6  # kappa2-hat at least this fraction of the walk's
-BAND_KAPPA1 = 0.25  # kappa1-hat at least this fraction of the walk's
-BAND_BETA = 0.3  # beta-hat within this relative distance of the walk's (requested beta <= 1)
-BAND_BETA_PLANAR = 0.5  # beta-hat at least this fraction of the walk's (requested beta > 1)
-BAND_VOLUME_FRACTION = 0.01  # the measured volume fraction within this of the request
+# the structure bands of SPEC 3.8 (engine/bands.py, below the runner, which tests two of them)
 
 
 def structure(initial: dict, final: dict, requested: dict, volume_fraction_requested: bool = True) -> dict:

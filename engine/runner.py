@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from engine.bands import BAND_KAPPA1, BAND_KAPPA2
 from engine.errors import ConfigError
 from engine.packer import Packer, StepRecord
 from engine.schedule import (
@@ -219,9 +220,8 @@ class Runner:
 
     def structure_lost(self) -> bool:
         """Whether kappa1-hat or kappa2-hat is now below its band against the random walk's (the first record of
-        the history; ``engine.report.BAND_KAPPA1`` and ``BAND_KAPPA2``)."""
+        the history; ``engine.bands.BAND_KAPPA1`` and ``BAND_KAPPA2``)."""
         from engine.estimators import kappa_hats
-        from engine.report import BAND_KAPPA1, BAND_KAPPA2
 
         pk = self.packer
         if pk.system.n_balls == 0 or not pk.history.records or pk.history.records[0].get("step") != 0:

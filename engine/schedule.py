@@ -33,7 +33,7 @@ A round
         ``"overlaps_left"``: only if the last round that ran met its stop with the largest overlap at least
         ``max_overlap * r_min`` (the paper's criterion met with overlaps left); ``"structure_lost"``: only if the
         configuration would not pass the acceptance test now and its kappa1-hat or kappa2-hat is below its
-        band against the random walk (``engine.report.BAND_KAPPA1``, ``BAND_KAPPA2``).
+        band against the random walk (``engine.bands.BAND_KAPPA1``, ``BAND_KAPPA2``).
     ``restart``
         start the round from the random walk again (centres and radii as generated; the steps run so far
         still count against the budget). The runner keeps the walk's centres for it.

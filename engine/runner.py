@@ -97,6 +97,20 @@ def honest_floor(packer: Packer) -> float:
     return 2.0 * packer.stop_limit() / (s.n_balls * float(s.r.min()))
 
 
+def _within_range(key: str, value: float) -> float:
+    """A scaled value held within the closed bounds of ``packing.<key>`` (three times a run's rho of 0.5 is 1)."""
+    from engine.config import FIELDS
+
+    f = FIELDS.get(f"packing.{key}")
+    if f is None:
+        return value
+    if f.hi is not None and not f.hi_open:
+        value = min(value, f.hi)
+    if f.lo is not None and not f.lo_open:
+        value = max(value, f.lo)
+    return value
+
+
 class Runner:
     """Run ``packer`` through ``schedule`` (default: the one its configuration names).
 
@@ -369,7 +383,7 @@ class Runner:
         for k, v in rd.params.items():
             if isinstance(v, Scale):
                 base = self.base[k]
-                val = base * v.factor
+                val = _within_range(k, base * v.factor)
                 out[k] = int(round(val)) if isinstance(base, int) and not isinstance(base, bool) else float(val)
             elif isinstance(v, Ramp):
                 self._ramps[k] = v

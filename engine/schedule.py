@@ -9,7 +9,8 @@ A round
     ``params``
         packing keys set when the round starts. A value is a plain value (checked like the config key), or
         ``Scale(f)`` (``{scale = f}`` in TOML): f times the run's own value of that key (the configuration
-        with the schedule's overrides), or ``Ramp(a, b)`` (``{ramp = [a, b]}``, optional ``steps``,
+        with the schedule's overrides; held within the key's range, so three times a rho of 0.5 is 1), or
+        ``Ramp(a, b)`` (``{ramp = [a, b]}``, optional ``steps``,
         ``every`` and ``relative = true`` for factors of the run's value): linear from a to b over the
         round's budget or ``steps``, then held, or ``"floor"`` for ``max_step``: the honest floor (below).
     ``steps``

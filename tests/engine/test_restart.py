@@ -167,3 +167,17 @@ def test_auto_does_not_restart_where_the_structure_held(one_thread):
     rounds = {e["name"]: e for e in run.log}
     assert rounds["restart"]["outcome"] == "skipped" and "bands" in rounds["restart"]["reason"]
     assert math.isfinite(run.packer.step_count) and run.status == "converged"
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.2, 0.5, 1.0])
+def test_the_restart_rounds_scaled_rho_stays_within_its_range(one_thread, rho):
+    """Three times the run's rho, held within [0, 1] (a user's rho of 0.5 or 1 once made the round an error)."""
+    cfg = Config({"seed": 2, "window": {"size": 24.0}, "fibers": {"count": 12, "length": 8.0, "radius": 1.2},
+                  "packing": {"rho": rho, "schedule": {"name": "s", "rounds": [
+                      {"name": "a", "steps": 3, "stop": "steps"},
+                      {"name": "b", "steps": 3, "stop": "steps", "restart": True, "rho": {"scale": 3.0}}]}},
+                  "estimators": {"every": 0}})
+    run = Runner(Packer(random_walk(cfg), cfg))
+    run.run()
+    assert run.log[1]["params"]["rho"] == min(1.0, 3.0 * rho)
+    assert run.packer.params["rho"] == min(1.0, 3.0 * rho)

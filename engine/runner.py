@@ -345,6 +345,7 @@ class Runner:
                 pk.end_step()
                 status = Status.NUMERICAL_ERROR if pk.failed else Status.CONVERGED
         self.index = len(self.rounds)
+        self._release_walk()
         self._conclude(status)
         return status
 
@@ -432,9 +433,11 @@ class Runner:
         if skip:
             self._log(rd, pk.step_count, "skipped", {}, reason=skip)
             self.index += 1
+            self._release_walk()
             return False
         if rd.restart and not self.reopened:  # packing on (reopen) goes on from where the run stopped
             pk.restart_from_walk(self.pad)
+            self._release_walk(begun=True)
         params = self._resolve(rd)
         if params:
             pk.set_params(**params)
@@ -509,11 +512,19 @@ class Runner:
         self._log(rd, start, outcome, self.round_params, **extra)
         self.last_converged = outcome == "converged"
         self.index += 1
+        self._release_walk()
         self.round_start = None
         self.round_params = {}
         self._ramps = {}
         for ob in self.observers:
             ob.round_ended(self, self.log[-1])
+
+    def _release_walk(self, begun: bool = False) -> None:
+        """Drop the walk's centres once no round still to begin (after the current one, if ``begun``) can start
+        from them: memory, and the state files."""
+        ahead = self.rounds[self.index + 1 if begun else self.index:]
+        if self.packer.x_walk is not None and not any(rd.restart for rd in ahead):
+            self.packer.x_walk = None
 
     def _log(self, rd: Round, start: int, outcome: str, params: dict, **extra: Any) -> None:
         pk = self.packer

@@ -181,3 +181,25 @@ def test_the_restart_rounds_scaled_rho_stays_within_its_range(one_thread, rho):
     run.run()
     assert run.log[1]["params"]["rho"] == min(1.0, 3.0 * rho)
     assert run.packer.params["rho"] == min(1.0, 3.0 * rho)
+
+
+def test_the_walk_is_kept_only_while_a_restart_round_is_ahead(tmp_path, one_thread):
+    """Memory and state files: the walk's centres go once the last restart round has begun or been skipped."""
+    cfg = Config(BASE)
+    kept = {}
+
+    class Watch(Observer):
+        def round_started(self, runner, index, rnd):
+            kept[rnd.name] = runner.packer.x_walk is not None
+
+    run = Runner(Packer(random_walk(cfg), cfg), observers=[Watch()])
+    assert run.packer.x_walk is not None
+    run.advance(30)
+    run.save(str(tmp_path / "before.npz"))
+    run.run()
+    assert kept == {"a": True, "b": False, "c": False} and run.packer.x_walk is None
+    run.save(str(tmp_path / "after.npz"))
+    from engine.state import load_state
+
+    assert "x_walk" in load_state(str(tmp_path / "before.npz"))[2]
+    assert "x_walk" not in load_state(str(tmp_path / "after.npz"))[2]

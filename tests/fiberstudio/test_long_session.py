@@ -25,10 +25,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
+from tests.gui.marks import gui_test
 
 ROOT = Path(__file__).resolve().parents[2]
-HAVE_DISPLAY = bool(os.environ.get("DISPLAY"))
 
 
 def _session(args: list[str], **env_over: str) -> dict:
@@ -48,10 +47,7 @@ def _no_leftovers(res: dict, n: int) -> None:
     assert abs(grow["gc_objects"]) < 20 * n, grow
 
 
-@pytest.mark.gui
-@pytest.mark.usefixtures("gui_platform")
-@pytest.mark.skipif(not HAVE_DISPLAY and not os.environ.get("FIBERSTUDIO_REQUIRE_GUI"),
-                    reason="no display (DISPLAY is not set): run under xvfb-run, as `make test` does")
+@gui_test
 def test_gui_session_does_not_grow():
     res = _session(["gui", "--cycles", "15", "--warmup", "5", "--steps", "40"], QT_QPA_PLATFORM="xcb")
     assert res["cycles"] == 15 and res["n"] == 10

@@ -9,20 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.gui.marks import gui_test as needs_gui
 from tests.gui.test_gui import (
-    HAVE_DISPLAY,
     WAIT,
     make_window,
     win,  # noqa: F401  (the plain window fixture)
 )
-
-
-def needs_gui(fn):
-    """A test of the window: under a display, after the platform probe (as tests/gui/test_gui.py)."""
-    for mark in (pytest.mark.gui, pytest.mark.usefixtures("gui_platform"),
-                 pytest.mark.skipif(not HAVE_DISPLAY, reason="no display: run the GUI tests under xvfb-run")):
-        fn = mark(fn)
-    return fn
 
 
 @pytest.fixture

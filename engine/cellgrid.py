@@ -247,8 +247,9 @@ class CellGrid:
 # overlapping pairs, on a cell grid of the current centres. ``Packer.overlap_now`` and the shrink end step,
 # ``estimators.overlap_stats``/``overlap_pairs`` and the scene's per-ball overlap all use it. The arithmetic of a
 # pair is the fused step's: ``d = (x_p - x_q) - L k`` with ``k`` the nearest image (``floor(e / L + 1/2)``, by the
-# inverse), an overlap where ``|d|^2 < (s (r_p + r_q))^2``, of ``s (r_p + r_q) - |d|``; so the figures are bit for
-# bit those the step logs for the same centres.
+# inverse), an overlap where ``|d|^2 < (s (r_p + r_q))^2`` and ``s (r_p + r_q) - |d| > 0`` (touching balls, whose
+# overlap rounds to 0, are not counted), of ``s (r_p + r_q) - |d|``; so the figures are bit for bit those the step
+# logs for the same centres.
 
 
 @njit(nogil=True, cache=True, inline="always")

@@ -39,7 +39,15 @@ from numba import njit
 
 from engine.config import Config
 from engine.errors import ConfigError
-from engine.estimators import beta_mle, fiber_lengths, fiber_volumes, kappa_hats, orientation_tensor
+from engine.estimators import (
+    beta_mle,
+    chords,
+    fiber_lengths,
+    fiber_mean_radii,
+    fiber_volumes,
+    kappa_hats,
+    orientation_tensor,
+)
 from engine.system import FiberSystem
 
 __all__ = ["CALIBRATION_FIBERS", "FIXED_CV", "KAPPA_MAX", "KAPPA_MIN", "TENSOR_LR", "Centrelines", "FitEstimates",
@@ -441,19 +449,16 @@ def measure(lines: Centrelines, window: np.ndarray, axis: np.ndarray | None = No
     ``_radii`` (for the fits; the callers drop them).
     """
     off = lines.offsets
-    counts = np.diff(off)
     if lines.r is None:
         rad = fit_radius(lines, radius)
-        r = np.full(lines.x.shape[0], float(rad.spec if not isinstance(rad.spec, dict) else rad.spec["mean"]))
+        r = np.full(lines.x.shape[0], float(rad.spec))  # without radii the fit is a fixed radius
     else:
         r = lines.r
     sysm = _system(lines.x, r, off, np.asarray(window, dtype=np.float64))
     lengths = fiber_lengths(sysm)
-    fid = np.repeat(np.arange(len(counts)), counts)
-    rbar = np.bincount(fid, weights=r) / counts
+    rbar = fiber_mean_radii(sysm)
     k1, k2 = _resampled_hats(lines.x, off, lengths, rbar)
-    ch = lines.x[off[1:] - 1] - lines.x[off[:-1]]
-    ch = ch / np.linalg.norm(ch, axis=1, keepdims=True)
+    ch = chords(sysm)
     ori = fit_axis_beta(ch)
     if axis is not None:
         ori["axis"] = np.asarray(axis, dtype=np.float64)
@@ -477,11 +482,6 @@ def measure(lines: Centrelines, window: np.ndarray, axis: np.ndarray | None = No
     }
 
 
-def _mean_radii(system: FiberSystem) -> np.ndarray:
-    counts = np.diff(system.offsets)
-    return np.add.reduceat(system.r, system.offsets[:-1]) / counts
-
-
 def system_lines(system: FiberSystem, name: str = "system") -> Centrelines:
     """The centre lines of a packed or walked system (unwrapped, with its radii and window)."""
     return Centrelines(system.x.copy(), system.offsets.copy(), system.r.copy(), system.box.copy(),
@@ -499,7 +499,7 @@ def kappa_map(base: Config, kappa1: float, kappa2: float) -> tuple[float, float]
 
     cfg = base.with_values({"bending.kappa1": float(kappa1), "bending.kappa2": float(kappa2)})
     walk = random_walk(cfg)
-    return _resampled_hats(walk.x, walk.offsets, fiber_lengths(walk), _mean_radii(walk))
+    return _resampled_hats(walk.x, walk.offsets, fiber_lengths(walk), fiber_mean_radii(walk))
 
 
 def calibrate_kappa(base: Config, target: tuple[float, float], progress: Progress | None = None) -> dict:

@@ -273,7 +273,7 @@ def _pair_add(dx, dy, dz, reach, p, q, seed, fx, fy, fz, omax_b, cnt_b):
     ov = reach - d if inside else 0.0
     if ov > omax_b:
         omax_b = ov
-    cnt_b += np.int64(inside & (q > p))
+    cnt_b += np.int64((ov > 0.0) & (q > p))  # touching (ov rounded to 0) is not overlapping, as in find_overlaps
     if d > 1e-12 * reach:
         w = 0.5 * ov / d
         fx += w * dx

@@ -145,7 +145,6 @@ class Lesson:
     build: Callable[[np.ndarray, float], list[Chain]]
     min_box: tuple[float, float, float]  #: in units of the radius
     config: dict = field(default_factory=dict)  #: the preset (window in units of the radius 1)
-    quantity: str = ""  #: what the lesson is about, as its test measures it
 
 
 LESSONS: dict[str, Lesson] = {lesson.name: lesson for lesson in (
@@ -158,8 +157,7 @@ LESSONS: dict[str, Lesson] = {lesson.name: lesson for lesson in (
            "'repulsion', which pushes the last overlap off instead of shrinking the radii.",
            _crossing, (12.0, 12.0, 4.0),
            {"window": {"size": [20.0, 20.0, 20.0]}, "fibers": {"count": 2, "length": 10.0, "radius": 1.0},
-            "packing": {"end_step": "repulsion"}},
-           "the smallest surface gap between the two fibers"),
+            "packing": {"end_step": "repulsion"}}),
     Lesson("lesson-hairpin", "Lesson: a hairpin opened by the angle recover force",
            "A fiber that was straight has been folded into a hairpin: two arms 3 r apart joined by a half circle, "
            "too far apart to overlap, so at first no repulsion acts. Every joint of the bend is more folded than its"
@@ -169,8 +167,7 @@ LESSONS: dict[str, Lesson] = {lesson.name: lesson for lesson in (
            "little). The spring is open: a joint that is straighter than it was is left alone, which is why the "
            "fiber stops short of straight once every joint is within the friction's 0.1 degree.",
            _hairpin, (16.0, 16.0, 4.0),
-           {"window": {"size": [16.0, 16.0, 8.0]}, "fibers": {"count": 1, "length": 10.0, "radius": 1.0}},
-           "the angle between the two arms"),
+           {"window": {"size": [16.0, 16.0, 8.0]}, "fibers": {"count": 1, "length": 10.0, "radius": 1.0}}),
     Lesson("lesson-fig4a", "Lesson: the paper's Fig. 4a, repulsion and recover forces in balance",
            "Fiber A lies between fiber B and B's periodic image, 2 r shorter than the window, so each of its ends "
            "overlaps B by r. The repulsion pushes A's ends inward (red) and compresses A; its springs push back "
@@ -182,8 +179,7 @@ LESSONS: dict[str, Lesson] = {lesson.name: lesson for lesson in (
            "the weight of the recover forces, the repulsion wins, and the overlap is gone within a few steps.",
            _balance, (6.0, 8.0, 4.0),
            {"window": {"size": [8.0, 12.0, 12.0]}, "fibers": {"count": 2, "length": 6.0, "radius": 1.0},
-            "packing": {"max_overlap": 0.05}},
-           "the largest overlap where the paper's criterion stops"),
+            "packing": {"max_overlap": 0.05}}),
     Lesson("lesson-planar", "Lesson: the orientation recover force holding a planar system",
            "Four straight fibers lie flat, in two layers 0.8 r apart, the upper ones along x and the lower ones "
            "along y, crossing near one end of each. The repulsion at the crossings pushes those ends up and down, "
@@ -195,8 +191,7 @@ LESSONS: dict[str, Lesson] = {lesson.name: lesson for lesson in (
            _planar, (20.0, 20.0, 10.0),
            {"window": {"size": [20.0, 20.0, 10.0]}, "fibers": {"count": 4, "length": 12.0, "radius": 1.0},
             "orientation": {"beta": 1000.0, "axis": "z"},
-            "packing": {"orientation_force": 1.0, "orientation_mode": "direction"}},
-           "the chords' beta-hat and largest tilt out of the plane"),
+            "packing": {"orientation_force": 1.0, "orientation_mode": "direction"}}),
 )}
 
 #: the lessons' names, in a stable order (the choices of ``fibers.initial`` after ``random_walk``)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from engine.config import Config
 from engine.errors import ConfigError
+from engine.lessons import LESSONS
 
 _TABLE1 = {
     "window": {"size": [100.0, 100.0, 100.0]},
@@ -55,8 +56,6 @@ PRESETS: dict[str, tuple[str, dict]] = {
 
 def _lesson_presets() -> dict[str, tuple[str, dict]]:
     """The lessons of ``engine.lessons`` as presets: their chains (``fibers.initial``) and settings."""
-    from engine.lessons import LESSONS
-
     out = {}
     for name, lesson in LESSONS.items():
         d = {k: dict(v) for k, v in lesson.config.items()}
@@ -71,8 +70,6 @@ PRESETS.update(_lesson_presets())
 
 def preset_caption(name: str) -> str:
     """The one-paragraph caption of a lesson preset (``lesson-*``, shown in the GUI); "" for the others."""
-    from engine.lessons import LESSONS
-
     lesson = LESSONS.get(name)
     return lesson.caption if lesson is not None else ""
 

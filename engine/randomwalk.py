@@ -11,6 +11,7 @@ from scipy import special
 from engine import distributions, tuning
 from engine.config import MAX_BALLS, MAX_BALLS_TEXT, Config, ball_count_key, ball_count_reason
 from engine.errors import ConfigError
+from engine.lessons import lesson_system
 from engine.memory import available_memory
 from engine.sampling import beta_orientations, pcg64_fill, pcg64_key
 from engine.system import FiberSystem
@@ -656,8 +657,6 @@ def random_walk(cfg: Config) -> FiberSystem:
         than :func:`ball_limit` allows (see :func:`check_ball_count`).
     """
     if cfg.get("fibers.initial") != "random_walk":
-        from engine.lessons import lesson_system
-
         return lesson_system(cfg)  # a lesson's hand-placed chains (engine/lessons.py)
     rngs = streams(cfg.seed)
     box = np.asarray(cfg.window.size, dtype=np.float64)

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from engine import distributions
-from engine.bands import BAND_BETA, BAND_BETA_PLANAR, BAND_KAPPA1, BAND_KAPPA2, BAND_VOLUME_FRACTION
+from engine.bands import BAND_BETA, BAND_BETA_PLANAR, BAND_KAPPA1, BAND_KAPPA2, BAND_VOLUME_FRACTION, ratio
 from engine.config import Config
 from engine.contacts import contact_summary, find_contacts, smallest_gap
 from engine.estimators import ESTIMATOR_KEYS, estimate, orientation_tensor
@@ -56,8 +56,6 @@ def requested_tensor(cfg: Config) -> list[list[float]]:
     return beta_tensor(float(cfg.orientation.beta), cfg.axis).tolist()
 
 
-# the structure bands of SPEC 3.8 (engine/bands.py, below the runner, which tests two of them)
-
 
 def structure(initial: dict, final: dict, requested: dict, volume_fraction_requested: bool = True) -> dict:
     """How much of the random walk's structure a packing kept: final / initial of kappa1-hat, kappa2-hat and
@@ -67,13 +65,7 @@ def structure(initial: dict, final: dict, requested: dict, volume_fraction_reque
     the "requested" figure is the expected spherocylinder volume, which the union of a chain's balls is about
     2 % below by construction (docs/schedules.md).
     """
-    def ratio(k: str) -> float:
-        a, b = initial.get(k), final.get(k)
-        if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or a == 0:
-            return math.nan
-        return float(b) / float(a)
-
-    k1, k2, be = ratio("kappa1"), ratio("kappa2"), ratio("beta")
+    k1, k2, be = (ratio(initial, final, k) for k in ("kappa1", "kappa2", "beta"))
     vf, vq = final.get("volume_fraction"), requested.get("volume_fraction")
     dvf = float(vf) - float(vq) if vf is not None and vq is not None else math.nan
     planar = _planar(requested)

@@ -35,8 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from engine.bands import BAND_KAPPA1, BAND_KAPPA2
+from engine.bands import bending_lost
+from engine.config import FIELDS
 from engine.errors import ConfigError
+from engine.estimators import kappa_hats
 from engine.packer import Packer, StepRecord
 from engine.schedule import (
     FLOOR,
@@ -99,8 +101,6 @@ def honest_floor(packer: Packer) -> float:
 
 def _within_range(key: str, value: float) -> float:
     """A scaled value held within the closed bounds of ``packing.<key>`` (three times a run's rho of 0.5 is 1)."""
-    from engine.config import FIELDS
-
     f = FIELDS.get(f"packing.{key}")
     if f is None:
         return value
@@ -234,20 +234,12 @@ class Runner:
 
     def structure_lost(self) -> bool:
         """Whether kappa1-hat or kappa2-hat is now below its band against the random walk's (the first record of
-        the history; ``engine.bands.BAND_KAPPA1`` and ``BAND_KAPPA2``)."""
-        from engine.estimators import kappa_hats
-
+        the history; :func:`engine.bands.bending_lost`)."""
         pk = self.packer
         if pk.system.n_balls == 0 or not pk.history.records or pk.history.records[0].get("step") != 0:
             return False
-        walk = pk.history.records[0]
         k1, k2 = kappa_hats(pk.system)
-        w1, w2 = walk.get("kappa1"), walk.get("kappa2")
-        lost = False
-        for k, w, band in ((k1, w1, BAND_KAPPA1), (k2, w2, BAND_KAPPA2)):
-            if w is not None and math.isfinite(w) and w > 0 and math.isfinite(k):
-                lost = lost or k < band * w
-        return lost
+        return bending_lost(pk.history.records[0], {"kappa1": k1, "kappa2": k2})
 
     # ------------------------------------------------------------------------------------------ running
     def advance(self, max_steps: int | None = None, should_stop: Callable[[], bool] | None = None) -> Status:
@@ -424,8 +416,8 @@ class Runner:
             skip = "accepted"
         elif rd.when == "overlaps_left" and not (self.last_converged and not self.acceptable()):
             skip = "no overlaps left by a converged round"
-        elif rd.when == "structure_lost" and (self.acceptable() or not self.structure_lost()):
-            skip = "accepted" if self.acceptable() else "the structure is within its bands"
+        elif rd.when == "structure_lost" and ((accepted := self.acceptable()) or not self.structure_lost()):
+            skip = "accepted" if accepted else "the structure is within its bands"
         elif (self.schedule.shared_budget or self.reopened) and pk.step_count >= self.max_steps:
             skip = "no steps left"
         elif rd.restart and not self.reopened and (pk.x_walk is None or pk.x_walk.shape != pk.system.x.shape):

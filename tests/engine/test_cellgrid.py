@@ -127,6 +127,26 @@ def test_touching_balls_are_not_an_overlapping_pair(parallel):
         assert float(got.per_ball.max()) == max(want, 0.0)
 
 
+
+def test_the_step_counts_touching_balls_as_find_overlaps_does():
+    """The step's overlap count (history.csv's overlap_pairs) and find_overlaps agree on a touching pair."""
+    rp = 2.0924042183036358
+    a, b = 2.5083568042893307, 3.3497414517354636  # |d|^2 below (2 rp)^2 by rounding, sqrt equal to 2 rp
+    h = 0.5 * rp
+    for scale in (1.0, 1.0 - 1e-9):  # touching, then overlapping by about 4e-9
+        x = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -h], [a * scale, b * scale, 0.0], [a * scale, b * scale, h]])
+        z = np.array([0.0, 0.0, 1.0])
+        s = FiberSystem(x=x, r=np.full(4, rp), mu=np.tile(z, (4, 1)), offsets=np.array([0, 2, 4]),
+                        box=np.array([40.0, 40.0, 40.0]), mu0=np.array([-z, z]),
+                        d_orig=np.array([h, 0.0, h, 0.0]), a_orig=np.full(4, math.pi))
+        want = int(2 * rp - float(np.linalg.norm(x[2] - x[0])) > 0.0)
+        from engine.cellgrid import find_overlaps
+
+        assert int(find_overlaps(s.x, s.r, s.box, s.offsets).partners.sum()) == want
+        rec = packer_for(s, 1).step(1)
+        assert rec.overlap_pairs == want
+
+
 def test_window_below_twice_cutoff_is_an_error():
     with pytest.raises(ConfigError) as e:
         grid_dims(np.array([10.0, 3.9, 10.0]), 2.0)

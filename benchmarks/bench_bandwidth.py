@@ -31,13 +31,14 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numba import njit, prange
 
+from engine.tuning import RBLOCK  # balls per block of the step
+
 COPY_MB = 256
 BALLS = 2_000_000
 QUICK_BALLS = 500_000
 WARM = 10
 TIMED = 10
 LINE = 64
-RBLOCK = 256  # balls per block of the step (engine.tuning.RBLOCK)
 
 
 @njit(nogil=True, cache=True, parallel=True)

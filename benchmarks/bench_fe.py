@@ -10,32 +10,16 @@ own Abaqus writer on the 64^3 mesh (the one `write_abaqus` replaced; it formats 
 from __future__ import annotations
 
 import os
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.bench_voxel import N_FIBERS, make_system
+from benchmarks.timing import median_seconds
 from engine.voxel import voxelize
 
 FULL, QUICK = 256, 64
-
-
-def _median(fn, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
-def labels(n: int) -> np.ndarray:
-    """The label image (fiber id + 1, 0 matrix) of the benchmark system on an ``n^3`` grid."""
-    x, r, lab, box = make_system(N_FIBERS)
-    return voxelize(x, r, box, shape=(n, n, n), labels=lab)
 
 
 def run(quick: bool = False) -> dict[str, float]:
@@ -46,23 +30,24 @@ def run(quick: bool = False) -> dict[str, float]:
 
     n = QUICK if quick else FULL
     repeats = 1 if quick else 3
-    img = labels(n)
+    x, r, lab, box = make_system(N_FIBERS)  # label images: fiber id + 1, 0 the matrix
+    img = voxelize(x, r, box, shape=(n, n, n), labels=lab)
     spacing = (1.0 / n, 1.0 / n, 1.0 / n)
-    small = labels(QUICK)
+    small = img if n == QUICK else voxelize(x, r, box, shape=(QUICK,) * 3, labels=lab)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "mesh.inp"
         write_abaqus(voxel_mesh(small, (1.0 / QUICK,) * 3), path)  # warm-up: numba kernels from the cache
-        t_mesh = _median(lambda: voxel_mesh(img, spacing, fiber_sets=True), repeats)
+        t_mesh = median_seconds(lambda: voxel_mesh(img, spacing, fiber_sets=True), repeats)
         mesh = voxel_mesh(img, spacing, fiber_sets=True)
-        t_write = _median(lambda: write_abaqus(mesh, path), repeats)
+        t_write = median_seconds(lambda: write_abaqus(mesh, path), repeats)
         size = os.path.getsize(path)
         mesh = None  # free the 256^3 mesh before the small ones
         ms = voxel_mesh(small, (1.0 / QUICK,) * 3, fiber_sets=True)
         ref = Path(tmp) / "meshio.inp"
         m = meshio.Mesh(ms.points, [("hexahedron", ms.hexes)], cell_sets={k: [v] for k, v in ms.cell_sets.items()},
                         point_sets=dict(ms.point_sets))
-        t_meshio = _median(lambda: meshio.abaqus.write(str(ref), m), 1)
-        t_small = _median(lambda: write_abaqus(ms, path), 3)
+        t_meshio = median_seconds(lambda: meshio.abaqus.write(str(ref), m), 1)
+        t_small = median_seconds(lambda: write_abaqus(ms, path), 3)
         size_meshio, size_small = os.path.getsize(ref), os.path.getsize(path)
     return {"voxels": float(n) ** 3, "elements_fiber_fraction": float(np.count_nonzero(img)) / img.size,
             "mesh_s": t_mesh, "write_s": t_write, "total_s": t_mesh + t_write, "file_MB": size / 1e6,

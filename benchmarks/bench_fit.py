@@ -9,11 +9,10 @@ calibration walk (`engine.fitting.kappa_map`, 3,000 fibers), after a warm-up fit
 
 from __future__ import annotations
 
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
+from benchmarks.timing import median_seconds
 from engine.config import Config
 from engine.fitting import CALIBRATION_FIBERS, kappa_map
 from engine.randomwalk import random_walk
@@ -25,15 +24,6 @@ CONFIG = {"seed": 1, "window": {"size": [250.0] * 3}, "fibers": {"count": N_FIBE
           "orientation": {"beta": 1.0}, "bending": {"kappa1": 10.0, "kappa2": 100.0}, "packing": {"max_steps": 0}}
 
 
-def _median(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def run(quick: bool = False) -> dict[str, float]:
     """Time reading and fitting 1,000 fibers; seconds (medians) and the calibration's walk count."""
     repeats = 3 if quick else 5
@@ -42,10 +32,10 @@ def run(quick: bool = False) -> dict[str, float]:
         path = Path(tmp) / "fibers.csv"
         write_csv(system, path)
         res = fit_centrelines(path, window=CONFIG["window"]["size"], pack=False)  # warm-up
-        read_s = _median(lambda: read_centrelines(path), repeats)
-        fit_s = _median(lambda: fit_centrelines(path, window=CONFIG["window"]["size"], pack=False), repeats)
+        read_s = median_seconds(lambda: read_centrelines(path), repeats)
+        fit_s = median_seconds(lambda: fit_centrelines(path, window=CONFIG["window"]["size"], pack=False), repeats)
     base = Config({**CONFIG, "fibers": {**CONFIG["fibers"], "count": CALIBRATION_FIBERS}})
-    walk_s = _median(lambda: kappa_map(base, 10.0, 100.0), repeats)
+    walk_s = median_seconds(lambda: kappa_map(base, 10.0, 100.0), repeats)
     return {
         "fibers": float(N_FIBERS),
         "balls": float(system.n_balls),

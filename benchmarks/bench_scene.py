@@ -19,18 +19,21 @@ Targets (issue 3): tubes <= 1 s, render <= 3 s, 512^3 labelled image <= 3 s.
 
 from __future__ import annotations
 
-import statistics
 import tempfile
-import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.timing import median_seconds
 from engine.system import FiberSystem
 
 BALLS_PER_FIBER = 25
 RADIUS = 0.012  # fraction of the window side
 SPACING = 0.5  # distance of consecutive balls, in radii
+
+#: every figure here is timed after one untimed call (imports, shader compilation)
+_median_time = partial(median_seconds, warmup=True)
 
 
 def make_system(n_fibers: int, seed: int = 0) -> FiberSystem:
@@ -49,16 +52,6 @@ def make_system(n_fibers: int, seed: int = 0) -> FiberSystem:
     d_orig = np.full(n, SPACING * RADIUS)
     d_orig[offsets[1:] - 1] = 0.0
     return FiberSystem(x, np.full(n, RADIUS), mu, offsets, np.ones(3), d0[:, 0, :], d_orig, np.full(n, np.pi))
-
-
-def _median_time(fn, repeats: int = 3) -> float:
-    fn()  # warm-up (imports, shader compilation)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def run(quick: bool = False) -> dict[str, float]:

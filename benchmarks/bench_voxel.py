@@ -8,11 +8,9 @@ timing is the median of 3 repeats after a JIT warm-up.
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import numpy as np
 
+from benchmarks.timing import median_seconds
 from engine.voxel import volume_fraction, voxelize
 
 BALLS_PER_FIBER = 25
@@ -47,15 +45,6 @@ def make_system(n_fibers: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, n
     return x, r, labels, np.ones(3)
 
 
-def _median_time(fn, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def run(quick: bool = False) -> dict[str, float]:
     """Time the voxelisation; returns seconds per image and the system size.
 
@@ -79,9 +68,9 @@ def run(quick: bool = False) -> dict[str, float]:
     voxelize(x[:100], r[:100], box, shape=(8, 8, 8), labels=labels[:100])
     volume_fraction(x[:100], r[:100], box, shape=(8, 8, 8))
 
-    t_lab = _median_time(lambda: voxelize(x, r, box, shape=shape, labels=labels))
-    t_bin = _median_time(lambda: voxelize(x, r, box, shape=shape))
-    t_vf = _median_time(lambda: volume_fraction(x, r, box, shape=shape))
+    t_lab = median_seconds(lambda: voxelize(x, r, box, shape=shape, labels=labels))
+    t_bin = median_seconds(lambda: voxelize(x, r, box, shape=shape))
+    t_vf = median_seconds(lambda: volume_fraction(x, r, box, shape=shape))
     phi = volume_fraction(x, r, box, shape=shape)
     return {
         f"voxel_{n}_labels_s": t_lab,

@@ -290,6 +290,30 @@ def _pair_add(dx, dy, dz, reach, p, q, seed, fx, fy, fz, omax_b, cnt_b):
     return fx, fy, fz, omax_b, cnt_b
 
 
+@njit(nogil=True, cache=True)
+def pair_repulsion(x: np.ndarray, r: np.ndarray, box: np.ndarray, p: np.ndarray, q: np.ndarray, softshell: float,
+                   seed: int, out: np.ndarray) -> None:
+    """Add the repulsion on ball ``p[k]`` from ``q[k]`` to ``out[p[k]]`` for every k, in the order given: the fused
+    step's arithmetic of a pair (`_pair_add`, the nearest image by the inverse window), for
+    :mod:`engine.stepforces`, which passes each ball's partners in ascending order as the step sums them."""
+    lx, ly, lz = box[0], box[1], box[2]
+    ib0, ib1, ib2 = 1.0 / lx, 1.0 / ly, 1.0 / lz
+    for k in range(p.shape[0]):
+        a = p[k]
+        b = q[k]
+        ex = x[a, 0] - x[b, 0]
+        ey = x[a, 1] - x[b, 1]
+        ez = x[a, 2] - x[b, 2]
+        dx = ex - lx * math.floor(ex * ib0 + 0.5)
+        dy = ey - ly * math.floor(ey * ib1 + 0.5)
+        dz = ez - lz * math.floor(ez * ib2 + 0.5)
+        fx, fy, fz, _o, _c = _pair_add(dx, dy, dz, softshell * (r[a] + r[b]), a, b, seed, out[a, 0], out[a, 1],
+                                       out[a, 2], 0.0, np.int64(0))
+        out[a, 0] = fx
+        out[a, 1] = fy
+        out[a, 2] = fz
+
+
 @njit(nogil=True, cache=True, inline="always")
 def _patch_upto(qlim, pp, pe, pq, ps, xf, r, px, py, pz, rp, p, softshell, seed, fx, fy, fz, omax_b, cnt_b):
     """Add ball p's patch pairs ``pp:pe`` with partners below ``qlim`` to its sums, in order; skip one equal to

@@ -587,12 +587,11 @@ class Packer:
     @classmethod
     def load(cls, path: str, config: Config | None = None) -> Packer:
         """Resume a packer from a state file written by :meth:`save`."""
-        from engine.config import loads_toml
-        from engine.state import load_state
+        from engine.state import load_state, state_config
 
         system, meta, arrays = load_state(path)
         if config is None:
-            config = loads_toml(meta["config_toml"], name=str(path)) if "config_toml" in meta else Config()
+            config = state_config(meta, str(path))
         pk = cls(system, config, step=int(meta.get("step", 0)), history=History.from_arrays(arrays),
                  r_generated=arrays.get("r_generated"), x_walk=arrays.get("x_walk"))
         pk.loaded_meta = meta

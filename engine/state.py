@@ -142,6 +142,45 @@ def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str,
     return system, meta, arrays
 
 
+_STRICT: Any = object()
+
+
+def state_config(meta: Any, name: str = "state", default: Any = _STRICT) -> Any:
+    """The configuration a state was packed with: its metadata's ``config_toml`` parsed and validated.
+
+    Parameters
+    ----------
+    meta : dict
+        The metadata of `load_state`.
+    name : str, default "state"
+        The key of the error for a config that does not parse (the state file's path, usually).
+    default : optional
+        Without it, a state saved without a config gives the defaults (``Config()``) and a bad config raises.
+        With it, both give ``default`` instead (as does ``meta`` that is not a dict).
+
+    Returns
+    -------
+    engine.config.Config, or ``default``
+
+    Raises
+    ------
+    ConfigError
+        Without ``default``: the saved config is not valid TOML or not a valid config.
+    """
+    from engine.config import Config, loads_toml
+    from engine.errors import ConfigError
+
+    text = meta.get("config_toml") if isinstance(meta, dict) else None
+    if default is _STRICT:
+        return Config() if text is None else loads_toml(text, name=name)
+    if not isinstance(text, str):
+        return default
+    try:
+        return loads_toml(text, name=name)
+    except ConfigError:
+        return default
+
+
 def _check_meta(p: Path, meta: dict[str, Any]) -> None:
     """The metadata fields a packer resumes from, when present, must have their types (``Packer.state_meta``)."""
     from engine.status import STATUSES

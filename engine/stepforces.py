@@ -36,10 +36,15 @@ from engine import collective, forces
 from engine.cellgrid import find_overlaps
 from engine.system import FiberSystem
 
-__all__ = ["FORCE_KINDS", "StepForceField", "step_forces"]
+__all__ = ["ALL_BALLS_LIMIT", "FORCE_KINDS", "GLYPH_KINDS", "StepForceField", "step_forces"]
 
 #: the kinds of force a ball gets, in the order they are added
 FORCE_KINDS = ("repulsion", "spring", "angle", "orientation")
+#: the kinds that can be drawn (`fiberstudio.glyphs`): the forces and the step's net displacement
+GLYPH_KINDS = FORCE_KINDS + ("net",)
+#: forces of every ball only up to this many balls (else of one fiber): :func:`step_forces` costs about 10 us a
+#: ball (serial kernels), so 5000 balls take about 50 ms a call, and more arrows than this are a hedgehog
+ALL_BALLS_LIMIT = 5000
 
 
 @dataclass(frozen=True)
@@ -102,25 +107,12 @@ def _repulsion(system: FiberSystem, softshell: float, related_path: int, seed: i
     rep = np.zeros((n, 3))
     if pairs.shape[0] == 0:
         return rep, pairs, pov
-    # both directions, sorted by ball then partner: the order the step sums them in
+    # both directions, sorted by ball then partner: the order the step sums them in, with the step's pair arithmetic
     p = np.concatenate([pairs[:, 0], pairs[:, 1]])
     q = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    o = np.concatenate([pov, pov])
     order = np.lexsort((q, p))
-    p, q, o = p[order], q[order], o[order]
-    box = s.box
-    d = s.x[p] - s.x[q]
-    d -= box * np.floor(d / box + 0.5)
-    dist = np.sqrt((d * d).sum(axis=1))
-    reach = softshell * (s.r[p] + s.r[q])
-    vec = np.zeros_like(d)
-    apart = dist > 1e-12 * reach
-    vec[apart] = (0.5 * o[apart] / dist[apart])[:, None] * d[apart]
-    for k in np.nonzero(~apart)[0]:  # coincident centres: the step's seeded direction
-        a_, b_ = (p[k], q[k]) if p[k] < q[k] else (q[k], p[k])
-        u = np.array(forces._hash_dir(int(a_), int(b_), seed))
-        vec[k] = (0.5 * o[k] if p[k] < q[k] else -0.5 * o[k]) * u
-    np.add.at(rep, p, vec)
+    forces.pair_repulsion(np.ascontiguousarray(s.x), s.r, s.box, p[order], q[order], float(softshell), int(seed),
+                          rep)
     return rep, pairs, pov
 
 

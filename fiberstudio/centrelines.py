@@ -119,21 +119,18 @@ def read_csv(path: str | os.PathLike[str]) -> Centrelines:
 def read_vtp(path: str | os.PathLike[str]) -> Centrelines:
     """Read the polylines of a VTK XML PolyData file (see the module's docstring)."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkObject
     from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
+
+    from fiberstudio.outputs import vtk_quiet
 
     p = Path(path)
     name = str(p)
     reader = vtkXMLPolyDataReader()
     reader.SetFileName(name)
-    prev = vtkObject.GetGlobalWarningDisplay()
-    vtkObject.GlobalWarningDisplayOff()
-    try:
+    with vtk_quiet():
         ok = reader.CanReadFile(name)
         if ok:
             reader.Update()
-    finally:
-        vtkObject.SetGlobalWarningDisplay(prev)
     if not ok or reader.GetErrorCode() != 0:
         raise ConfigError(name, None, "not a readable VTK XML PolyData file")
     poly = reader.GetOutput()

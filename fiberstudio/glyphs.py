@@ -25,18 +25,17 @@ from vtkmodules.vtkFiltersSources import vtkArrowSource
 from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper
 
 from engine.errors import ConfigError
-from engine.stepforces import FORCE_KINDS, StepForceField
+from engine.stepforces import ALL_BALLS_LIMIT, FORCE_KINDS, GLYPH_KINDS, StepForceField
+from engine.system import FiberSystem
 
 __all__ = ["ALL_BALLS_LIMIT", "GLYPH_KINDS", "KIND_COLORS", "OVERLAP_COLOR", "ForceGlyphs", "check_fiber",
-           "check_kinds", "parse_kinds"]
+           "check_kinds", "parse_kinds", "state_overlay", "system_overlay"]
 
-#: the kinds that can be drawn: the forces of `engine.stepforces.FORCE_KINDS` and the step's net displacement
-GLYPH_KINDS = FORCE_KINDS + ("net",)
+# GLYPH_KINDS (the kinds that can be drawn: engine.stepforces.FORCE_KINDS and the step's net displacement) and
+# ALL_BALLS_LIMIT (arrows on every ball only up to this many balls, else on one fiber) are engine.stepforces's
 KIND_COLORS = {"repulsion": (0.84, 0.15, 0.16), "spring": (0.17, 0.63, 0.17), "angle": (0.12, 0.47, 0.71),
                "orientation": (0.58, 0.40, 0.74), "net": (0.2, 0.2, 0.2)}
 OVERLAP_COLOR = (0.95, 0.0, 0.75)
-#: arrows on every ball only up to this many balls (else on one fiber): beyond it they are a hedgehog
-ALL_BALLS_LIMIT = 5000
 ARROW_LENGTH_RADII = 3.0  # the automatic scale draws the largest vector this many mean radii long
 
 
@@ -255,7 +254,7 @@ def state_overlay(state_path: str, kinds: Iterable[str] = (), overlaps: bool = F
                   mode: str = "unwrapped") -> Any:
     """For ``fiberstudio render STATE --forces ... --overlaps --fiber I``: a function ``overlay(plotter)`` that adds
     the glyphs of the forces the state's next step would apply (with the packing parameters saved in it) to an
-    off-screen plotter.
+    off-screen plotter. Loads the state file; `system_overlay` is the same for a state already loaded.
 
     Raises
     ------
@@ -265,14 +264,23 @@ def state_overlay(state_path: str, kinds: Iterable[str] = (), overlaps: bool = F
     StateError
         For a state file that cannot be read.
     """
-    from engine.config import Config, loads_toml
     from engine.state import load_state
-    from engine.stepforces import step_forces
 
     kinds = check_kinds(kinds)
     system, meta, _arrays = load_state(state_path)
+    return system_overlay(system, meta, kinds, overlaps, fiber, mode, name=str(state_path))
+
+
+def system_overlay(system: FiberSystem, meta: dict, kinds: Iterable[str] = (), overlaps: bool = False,
+                   fiber: int | None = None, mode: str = "unwrapped", *, name: str = "state") -> Any:
+    """`state_overlay` of a loaded state: its ``system`` and ``meta`` (`engine.state.load_state`); ``name`` keys
+    the error of a saved config that does not parse (the file's path)."""
+    from engine.state import state_config
+    from engine.stepforces import step_forces
+
+    kinds = check_kinds(kinds)
     fiber = check_fiber(fiber, system.n_fibers, system.n_balls)
-    cfg = loads_toml(meta["config_toml"], name=str(state_path)) if "config_toml" in meta else Config()
+    cfg = state_config(meta, name)
     field = step_forces(system, cfg)
     glyphs = ForceGlyphs(system.n_balls, float(np.mean(system.r)) if system.n_balls else 1.0)
     glyphs.update(field, system.offsets, system.box, fiber=fiber, mode=mode)

@@ -107,23 +107,10 @@ def _contact_options(args: argparse.Namespace, voxels: bool) -> tuple[float | No
             check_length("contact_radius", args.contact_radius, zero=False))
 
 
-def _state_config(meta: dict):
-    """The configuration a state was packed with (its default contact distance), or None."""
-    from engine.config import loads_toml
-
-    text = meta.get("config_toml") if isinstance(meta, dict) else None
-    if not isinstance(text, str):
-        return None
-    try:
-        return loads_toml(text, name="state")
-    except ConfigError:
-        return None
-
-
 def run(args: argparse.Namespace) -> int:
     """Validate every option first, then write each requested file; returns 0."""
     from engine.estimators import default_voxel_size
-    from engine.state import load_state
+    from engine.state import load_state, state_config
     from engine.voxel import check_image_memory, grid_shape
     from fiberstudio.jobs import export as ex
     from fiberstudio.outputs import check_target
@@ -144,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     voxel_size = _voxel_size(args.voxel_size)
     shape = _shape(args.shape)
     system, meta, arrays = load_state(args.state)
-    config = _state_config(meta)
+    config = state_config(meta, default=None)  # the state's default contact distance; None without one
     if voxel_outputs or args.abaqus:
         if voxel_size is not None and shape is not None:
             raise ConfigError("voxel_size", args.voxel_size, "give --voxel-size or --shape, not both")

@@ -1,5 +1,5 @@
 """The picture options shared by ``render``, ``pack --movie`` and ``sweep --gallery``, and the work of
-``render`` on several states (a folder of images, a gallery, a turntable). No Qt, no VTK at import time.
+``render`` (an image, a folder of images, a gallery, a turntable). No Qt, no VTK at import time.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 from engine.errors import ConfigError
 
 __all__ = ["add_gallery_arguments", "add_movie_arguments", "add_view_arguments", "check_gallery_args",
-           "check_movie_args", "finish_movie", "is_single_image", "movie_observer", "render_options", "run_render",
+           "check_movie_args", "finish_movie", "movie_observer", "render_options", "run_render",
            "sweep_gallery"]
 
 DEFAULT_MOVIE_EVERY = 10
@@ -121,26 +121,11 @@ def finish_movie(ob: Any, ok: bool) -> str | None:
 
 
 # ------------------------------------------------------------------------------------------------ render
-def is_single_image(args: argparse.Namespace) -> bool:
-    """``render STATE -o FILE.png`` as it always was: one state file (no glob, no folder), an image file."""
-    import glob
-
-    from fiberstudio.jobs.render import IMAGE_SUFFIXES
-
-    if len(args.state) != 1 or args.gallery or args.turntable or not args.output:
-        return False
-    p = Path(args.state[0])
-    if p.is_dir() or (not p.exists() and glob.has_magic(str(p))):
-        return False
-    out = Path(args.output)
-    # a file name (any suffix: a wrong one is then refused as an image format), not a folder
-    return out.suffix.lower() in IMAGE_SUFFIXES or (bool(out.suffix) and not out.is_dir())
-
-
 def run_render(args: argparse.Namespace) -> int:
-    """``render`` on one or several states: an image, a folder of images, a gallery, a turntable."""
+    """``render`` on one or several states: an image (with the ``--forces``/``--overlaps``/``--fiber`` glyphs),
+    a folder of images, a gallery, a turntable."""
     from fiberstudio.gallery import collect, render_batch
-    from fiberstudio.jobs.render import IMAGE_SUFFIXES, check_image_path
+    from fiberstudio.jobs.render import check_image_path
 
     if not (args.output or args.gallery or args.turntable):
         raise ConfigError("output", None, "give -o FILE.png (or -o FOLDER for several states), --gallery SHEET.png "
@@ -153,7 +138,10 @@ def run_render(args: argparse.Namespace) -> int:
         raise ConfigError("workers", args.workers, "must be an integer >= 1")
     batch = collect(args.state)
     n = len(batch.items)
-    single_file = args.output is not None and Path(args.output).suffix.lower() in IMAGE_SUFFIXES
+    single_file = args.output is not None and _names_a_file(args)
+    one_image = single_file and n == 1 and not batch.sweep and not args.gallery and not args.turntable
+    if not one_image and (args.forces is not None or args.overlaps or args.fiber is not None):
+        raise ConfigError("forces", None, "the force and overlap glyphs take one state file and -o FILE.png")
     if args.turntable:
         return _turntable(args, batch)
     size_given = args.size is not None
@@ -162,14 +150,8 @@ def run_render(args: argparse.Namespace) -> int:
     if not args.output and not size_given:
         size = tile  # only the gallery: render at the tile's size
     options = render_options(args, size)
-    if single_file and n == 1 and not batch.sweep and not args.gallery:
-        from fiberstudio.jobs.render import render_state
-
-        it = batch.items[0]
-        out = render_state(it.state, args.output, color_by=options.color_by, mode=options.mode, size=size,
-                           view=options.view, balls=options.balls, parallel=options.parallel)
-        print(f"wrote {out} ({size[0]}x{size[1]})")
-        return 0
+    if one_image:
+        return _render_one(args, batch.items[0].state, options)
     if single_file:
         raise ConfigError("output", str(args.output), f"{n} states: -o takes a folder for their images "
                           "(or give --gallery SHEET.png alone)")
@@ -182,6 +164,48 @@ def run_render(args: argparse.Namespace) -> int:
               f"to the largest window ({b[1]:g} x {b[3]:g} x {b[5]:g})")
     if res["gallery"] is not None:
         print(f"wrote {res['gallery']} ({n} tiles of {tile[0]}x{tile[1]})")
+    return 0
+
+
+def _names_a_file(args: argparse.Namespace) -> bool:
+    """``-o`` names an image file: a ``.png``/``.jpg``/``.jpeg`` name, or, for one state file (no glob, no folder)
+    and no ``--gallery``/``--turntable``, any name with a suffix that is not a folder (a wrong suffix is then
+    refused as an image format)."""
+    from fiberstudio.jobs.render import IMAGE_SUFFIXES
+
+    out = Path(args.output)
+    if out.suffix.lower() in IMAGE_SUFFIXES:
+        return True
+    if args.gallery or args.turntable or len(args.state) != 1 or not Path(args.state[0]).is_file():
+        return False
+    return bool(out.suffix) and not out.is_dir()
+
+
+def _render_one(args: argparse.Namespace, state: Path, options: Any) -> int:
+    """``render STATE -o FILE.png``: one image of one state, with the force and overlap glyphs if asked; the
+    state file is read once."""
+    from engine.state import load_state
+    from fiberstudio.jobs.render import check_image_path, render_system
+    from fiberstudio.scene import state_values
+
+    check_image_path(args.output)
+    glyphs = args.forces is not None or args.overlaps or args.fiber is not None
+    kinds: tuple[str, ...] = ()
+    if args.forces is not None:  # a bad kind is refused before the state is read
+        from fiberstudio.glyphs import parse_kinds
+
+        kinds = parse_kinds(args.forces)
+    system, meta, arrays = load_state(state)
+    overlay = None
+    if glyphs:
+        from fiberstudio.glyphs import system_overlay
+
+        overlay = system_overlay(system, meta, kinds, args.overlaps, args.fiber, options.mode, name=str(state))
+    size = options.size
+    out = render_system(system, args.output, color_by=options.color_by, mode=options.mode, size=size,
+                        view=options.view, balls=options.balls, parallel=options.parallel, overlay=overlay,
+                        **state_values(system, arrays))
+    print(f"wrote {out} ({size[0]}x{size[1]})")
     return 0
 
 

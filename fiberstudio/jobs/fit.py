@@ -2,8 +2,8 @@
 
 `fit_centrelines` reads the centre lines (a ``.csv`` or ``.vtp`` file, or arrays), estimates the model's
 parameters with `engine.fitting.fit` (the kappa calibration included), and, unless ``pack=False``, packs the
-fitted config with the default schedule (`fiberstudio.jobs.pack.run_pack`) and measures the packed system with
-the same estimators. The ``fit`` command, the GUI's "Fit to centre lines…" and the Python API
+fitted config with the default schedule in memory (`fiberstudio.jobs.pack.pack_config`) and measures the packed
+system with the same estimators. The ``fit`` command, the GUI's "Fit to centre lines…" and the Python API
 (``fiberstudio.fit``) all run this function. It never imports Qt.
 """
 
@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -151,24 +149,32 @@ def fit_centrelines(source: str | os.PathLike[str] | Sequence | Centrelines, win
 
 
 def _pack(est: FitEstimates, progress: Progress | None) -> dict:
-    """Pack the fitted config in a temporary folder and measure the result about the fitted axis."""
-    from fiberstudio.jobs.pack import run_pack
+    """Pack the fitted config in memory and measure the result about the fitted axis."""
+    from engine.errors import ConfigError, StateError
+    from engine.runner import Observer, Runner
+    from fiberstudio.jobs.pack import pack_config
 
     cfg = est.config
     budget = max(1, int(cfg.packing.max_steps))
 
-    def on_step(packer, rec) -> None:
-        if progress is not None:
-            progress("packing", min(1.0, packer.step_count / budget))
+    class PackingProgress(Observer):
+        """``progress("packing", fraction of the step budget)`` after every packing step."""
 
-    with tempfile.TemporaryDirectory(prefix="fiberstudio-fit-") as tmp:
-        res = run_pack(cfg, Path(tmp) / "pack", quiet=True, snapshot=False, on_step=on_step)
-        system = res.packer.system
-        out = measure(system_lines(system, "packed"), system.box, axis=np.asarray(est.measured["axis"]))
+        def step(self, runner: Runner, record: Any) -> None:
+            if progress is not None:
+                progress("packing", min(1.0, runner.packer.step_count / budget))
+
+    p = pack_config(cfg, observers=[PackingProgress()])
+    if p.error is not None:  # a failed end step, as run_pack raises it
+        if isinstance(p.error, (ConfigError, StateError)):
+            raise p.error
+        raise ConfigError("finish", None, str(p.report["error"])) from p.error
+    system = p.runner.packer.system
+    out = measure(system_lines(system, "packed"), system.box, axis=np.asarray(est.measured["axis"]))
     out.pop("_lengths", None)
     out.pop("_radii", None)
-    out["status"] = res.status
-    out["steps"] = int(res.report.get("steps", 0))
+    out["status"] = str(p.runner.status)
+    out["steps"] = int(p.report.get("steps", 0))
     return out
 
 

@@ -17,13 +17,15 @@ source file, not on this one: after changing one of them, delete numba's cache (
 
 Thread policy. ``GOMP_SPINCOUNT`` is set (unless the user set it) when this module is imported, which every
 kernel module does before numba starts its OpenMP runtime; :func:`interactive_thread_policy` adds the
-passive wait an interactive front end wants, and :func:`set_threads` is the one way to choose the thread
-count.
+passive wait an interactive front end wants, and :func:`set_threads` (or, for a block, :func:`threads`) is the
+one way to choose the thread count.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 # ----------------------------------------------------------------------------------------------------------------
 # thread policy
@@ -90,6 +92,27 @@ def set_threads(n: int | None, *, clamp: bool = False) -> int | None:
         raise ConfigError("threads", n, f"must be in [1, {top}] on this machine; set NUMBA_NUM_THREADS to raise it")
     numba.set_num_threads(n)
     return n
+
+
+@contextmanager
+def threads(n: int | None, *, clamp: bool = False) -> Iterator[int | None]:
+    """numba's thread count of the calling thread set to ``n`` for the block (:func:`set_threads`), then put back.
+
+    The count the block found is restored on the way out even with ``n`` None (which leaves the count as it is),
+    so that code inside may change it freely. Yields what :func:`set_threads` returned.
+
+    Raises
+    ------
+    engine.errors.ConfigError
+        Key ``threads``: ``n`` refused by :func:`set_threads` (the count is then unchanged).
+    """
+    import numba
+
+    before = numba.get_num_threads()
+    try:
+        yield set_threads(n, clamp=clamp)
+    finally:
+        numba.set_num_threads(before)
 
 
 # ----------------------------------------------------------------------------------------------------------------

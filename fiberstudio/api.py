@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -308,24 +308,6 @@ class Result:
 
 
 # ---------------------------------------------------------------------------------------------- actions
-@contextlib.contextmanager
-def _threads(n: int | None) -> Iterator[None]:
-    """numba's thread count set to ``n`` for the block (numba's count is per thread), then put back."""
-    if n is None:
-        yield
-        return
-    import numba
-
-    from engine.tuning import set_threads
-
-    before = numba.get_num_threads()
-    set_threads(n)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
-
-
 def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str | Mapping[str, Any] | None = None,
          progress: bool = True, seed: int | None = None, threads: int | None = None) -> Result:
     """Random walk, packing and end step of a configuration, in memory (nothing is written; see
@@ -349,6 +331,7 @@ def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str
     Result
         Whatever the status; a failed end step is in ``report["error"]``.
     """
+    from engine import tuning
     from fiberstudio.jobs.pack import pack_config
 
     c = _config(cfg)
@@ -358,7 +341,7 @@ def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str
     if seed is not None:
         values["seed"] = seed
     c = c.with_values(values)
-    with _threads(threads):
+    with tuning.threads(threads):
         packed = pack_config(c, quiet=not progress)
     return Result(packed.runner, packed.report, packed.error)
 

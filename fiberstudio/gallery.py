@@ -39,6 +39,8 @@ import numpy as np
 
 from engine.errors import ConfigError, StateError
 from fiberstudio.movie import RenderOptions
+from fiberstudio.outputs import check_target
+from fiberstudio.progress import ProgressBar
 
 __all__ = ["Batch", "Item", "assemble", "collect", "common_bounds", "draw_label", "label_lines",
            "pays_to_parallelize", "render_batch", "render_tile"]
@@ -267,16 +269,15 @@ def render_tile(state: str, options: dict, bounds: Sequence[float], out: str | N
     ndarray (h, w, 3) uint8
     """
     from engine.state import load_state
-    from fiberstudio.jobs.render import AUTO_SIDES_BALLS, write_image
+    from fiberstudio.jobs.render import tube_sides, write_image
     from fiberstudio.movie import FrameRenderer
     from fiberstudio.scene import state_values
 
     system, _meta, arrays = load_state(state)
     vals = state_values(system, arrays)
-    # the detail and anti-aliasing of `fiberstudio render` (12 sides, or 8 above 25,000 balls; 8 samples)
-    n_sides = 12 if system.n_balls <= AUTO_SIDES_BALLS else 8
-    rend = FrameRenderer(system, RenderOptions(**options), bounds=bounds, n_sides=n_sides, multi_samples=None,
-                         overlap=vals.get("overlap"), force=vals.get("force"))
+    # the detail and anti-aliasing of `fiberstudio render` (`tube_sides`; pyvista's default samples)
+    rend = FrameRenderer(system, RenderOptions(**options), bounds=bounds, n_sides=tube_sides(system.n_balls),
+                         multi_samples=None, overlap=vals.get("overlap"), force=vals.get("force"))
     try:
         img = rend.frame()
     finally:
@@ -354,7 +355,7 @@ def render_batch(batch: Batch, options: RenderOptions, *, out_dir: str | os.Path
         raise ConfigError("output", None, "give an output folder (-o) or a gallery (--gallery)")
     if gallery is not None:
         check_image_path(gallery)
-        _check_target(Path(gallery))
+        check_target(Path(gallery))
     outp = None
     if out_dir is not None:
         outp = Path(out_dir)
@@ -377,13 +378,11 @@ def render_batch(batch: Batch, options: RenderOptions, *, out_dir: str | os.Path
     if parallel:
         tiles = _render_dask(jobs, opts, bounds, targets, thumb, workers, quiet, say)
     else:
-        bar = _bar(len(jobs), quiet)
+        bar = ProgressBar(len(jobs), quiet=quiet or len(jobs) < 2, unit="state")
         for i, it in jobs:
             tiles[i] = render_tile(str(it.state), opts, bounds, targets[i], thumb)
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
+            bar.done()
+        bar.close()
     out: dict[str, Any] = {"images": [Path(t) for t in targets.values() if t], "gallery": None,
                            "parallel": parallel, "bounds": bounds}
     if gallery is not None:
@@ -391,22 +390,6 @@ def render_batch(batch: Batch, options: RenderOptions, *, out_dir: str | os.Path
                          columns or default_columns(batch))
         out["gallery"] = write_image(sheet, gallery)
     return out
-
-
-def _check_target(p: Path) -> None:
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise ConfigError(str(p), None, f"cannot write: folder {str(parent)!r} does not exist")
-    if p.is_dir():
-        raise ConfigError(str(p), None, "cannot write: is a directory")
-
-
-def _bar(total: int, quiet: bool) -> Any:
-    if quiet or total < 2:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="state", file=sys.stderr, dynamic_ncols=True, mininterval=0.25)
 
 
 def _render_dask(jobs: list[tuple[int, Item]], opts: dict, bounds: Sequence[float], targets: dict,
@@ -421,16 +404,14 @@ def _render_dask(jobs: list[tuple[int, Item]], opts: dict, bounds: Sequence[floa
     with dask_client(workers=n, threads=1, dashboard=":0", echo=say) as client:
         futs = {client.submit(render_tile, str(it.state), opts, tuple(bounds), targets[i], thumb, pure=False): i
                 for i, it in jobs}
-        bar = _bar(len(jobs), quiet)
+        bar = ProgressBar(len(jobs), quiet=quiet or len(jobs) < 2, unit="state")
         try:
             for f in as_completed(futs):
                 tiles[futs[f]] = f.result()
                 f.release()
-                if bar is not None:
-                    bar.update(1)
+                bar.done()
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
     return tiles
 
 

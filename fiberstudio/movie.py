@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,8 +28,11 @@ from typing import Any
 import numpy as np
 
 from engine.errors import ConfigError
+from engine.files import temporary_path
 from engine.runner import Observer, Runner
 from engine.system import FiberSystem
+from fiberstudio.outputs import check_target
+from fiberstudio.progress import ProgressBar
 
 __all__ = ["DEFAULT_FPS", "MOVIE_SUFFIXES", "FrameRenderer", "MovieObserver", "MovieWriter", "RenderOptions",
            "check_every", "check_movie_path", "write_turntable"]
@@ -60,21 +62,7 @@ def check_movie_path(path: str | os.PathLike[str], key: str = "movie") -> str:
     if fmt is None:
         what = f"unsupported movie format {p.suffix!r}" if p.suffix else "no movie suffix"
         raise ConfigError(key, str(path), f"{what}; name the file .mp4 or .gif")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        why = "does not exist" if not parent.exists() else "is not a directory"
-        raise ConfigError(key, str(path), f"cannot write: folder {str(parent)!r} {why}")
-    if p.is_dir():
-        raise ConfigError(key, str(path), "cannot write: is a directory")
-    probe = parent / f".{p.name}.{os.getpid()}.probe"
-    try:
-        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        os.close(fd)
-    except OSError as e:
-        raise ConfigError(key, str(path), f"cannot write in {str(parent)!r}: {e.strerror or e}") from None
-    finally:
-        with contextlib.suppress(OSError):
-            probe.unlink()
+    check_target(path, key=key, probe=True)
     return fmt
 
 
@@ -119,7 +107,7 @@ class MovieWriter:
         self.fmt = check_movie_path(path, key)
         self.path = Path(path)
         self.fps = check_fps(fps)
-        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp{self.path.suffix.lower()}")
+        self.tmp = temporary_path(self.path, self.path.suffix.lower())
         self.n_frames = 0
         self.size: tuple[int, int] | None = None  # (width, height) of the frames written
         self._writer: Any = None
@@ -328,22 +316,9 @@ class FrameRenderer:
         self.n_frames = 0
 
     def _fit_camera(self, bounds: Sequence[float] | None) -> None:
-        from fiberstudio.jobs.render import VIEWS
+        from fiberstudio.jobs.render import setup_camera
 
-        o = self.options
-        direction, up = VIEWS[o.view]
-        b = np.array(self.scene.bounds() if bounds is None else bounds, dtype=np.float64)
-        centre = 0.5 * (b[0::2] + b[1::2])
-        d = np.asarray(direction, dtype=np.float64)
-        cam = self.plotter.renderer.camera  # not plotter.camera: its first access resets the camera
-        cam.focal_point = tuple(centre)
-        cam.position = tuple(centre + d / np.linalg.norm(d) * float(np.linalg.norm(b[1::2] - b[0::2]) + 1.0))
-        cam.up = up
-        if o.parallel:
-            self.plotter.enable_parallel_projection()
-        self.plotter.renderer.ResetCamera(*b)
-        cam.Zoom(1.15)
-        cam.is_set = True
+        setup_camera(self.plotter, self.scene, self.options.view, self.options.parallel, bounds=bounds)
         self._order()
 
     def _order(self) -> None:
@@ -528,11 +503,7 @@ def write_turntable(system: FiberSystem, path: str | os.PathLike[str], options: 
         raise ConfigError("frames", frames, "must be an integer >= 1")
     options = options.checked()
     writer = MovieWriter(path, fps=fps, key="turntable")
-    bar = None
-    if not quiet:
-        from tqdm import tqdm
-
-        bar = tqdm(total=int(frames), unit="frame", file=sys.stderr, dynamic_ncols=True, mininterval=0.25)
+    bar = ProgressBar(int(frames), quiet=quiet, unit="frame")
     rend = None
     try:
         with writer:
@@ -542,11 +513,9 @@ def write_turntable(system: FiberSystem, path: str | os.PathLike[str], options: 
                 if i:
                     rend.orbit(step)
                 writer.append(rend.frame())
-                if bar is not None:
-                    bar.update(1)
+                bar.done()
     finally:
         if rend is not None:
             rend.close()
-        if bar is not None:
-            bar.close()
+        bar.close()
     return writer.path

@@ -8,34 +8,64 @@ place, a full disk) is one :class:`engine.errors.ConfigError` whose key is the o
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 from engine.errors import ConfigError
-from engine.files import atomic_write
+from engine.files import atomic_write, temporary_path
 
-__all__ = ["check_target", "vtk_quiet", "write_output"]
+__all__ = ["check_target", "probe_folder", "vtk_quiet", "write_output"]
 
 
-def check_target(path: str | os.PathLike[str]) -> Path:
+def check_target(path: str | os.PathLike[str], key: str | None = None, probe: bool = False) -> Path:
     """``path`` as a Path, if a file can be created there (its folder exists, it is not a folder itself).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to be written.
+    key : str, optional
+        Key of the error (then its value is the path); default: the path itself.
+    probe : bool
+        Also create and remove a file in the folder, so that a folder that refuses new files (read-only, no
+        permission) fails here, before any work.
 
     Raises
     ------
     engine.errors.ConfigError
-        Key: the path; the folder is missing or not a folder, or the path is a folder.
+        Key: ``key`` or the path; the folder is missing or not a folder, the path is a folder, or (``probe``)
+        the folder takes no new file.
     """
     p = Path(path)
+    k, v = (str(path), None) if key is None else (key, str(path))
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.exists():
-        raise ConfigError(str(path), None, f"cannot write: directory {str(parent)!r} does not exist")
+        raise ConfigError(k, v, f"cannot write: directory {str(parent)!r} does not exist")
     if not parent.is_dir():
-        raise ConfigError(str(path), None, f"cannot write: {str(parent)!r} is not a directory")
+        raise ConfigError(k, v, f"cannot write: {str(parent)!r} is not a directory")
     if p.is_dir():
-        raise ConfigError(str(path), None, "cannot write: is a directory")
+        raise ConfigError(k, v, "cannot write: is a directory")
+    if probe:
+        try:
+            probe_folder(parent, p.name)
+        except OSError as e:
+            raise ConfigError(k, v, f"cannot write in {str(parent)!r}: {e.strerror or e}") from None
     return p
+
+
+def probe_folder(folder: str | os.PathLike[str], name: str = "probe") -> None:
+    """Create and remove a file in ``folder`` (a temporary name, ``.NAME.PID.tmp.probe``); raise the OSError
+    if the folder refuses it."""
+    probe = temporary_path(Path(folder) / name, ".probe")
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.close(fd)
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
 
 
 def write_output(path: str | os.PathLike[str], write: Callable[[str], None], suffix: str | None = None) -> Path:

@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
 from fiberstudio.commands.common import UsageError, run_command, set_threads
+from fiberstudio.outputs import check_target
 
 HELP = "fit the model to measured fiber centre lines (CSV or VTP); write the fitted config"
 
@@ -46,23 +46,13 @@ def _positive(text: str, key: str) -> float:
     return v
 
 
-def _check_target(path: str) -> Path:
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError("out", f"cannot write {path!r}: directory {str(parent)!r} does not exist")
-    if p.is_dir():
-        raise UsageError("out", f"cannot write {path!r}: is a directory")
-    return p
-
-
 def run(args: argparse.Namespace) -> int:
     """Check the arguments, fit, write the config, print the table; returns 0."""
     window = [_positive(v, "window") for v in args.window] if args.window else None
     radius = _positive(args.radius, "radius") if args.radius is not None else None
     if args.seed < 0:
         raise UsageError("seed", f"must be >= 0 (got {args.seed})")
-    out = _check_target(args.out)
+    out = check_target(args.out, key="out")
     set_threads(args.threads)
     from engine.config import save_toml
     from engine.errors import ConfigError

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import sys
 import time
 from collections import deque
@@ -22,13 +21,14 @@ from pathlib import Path
 
 from engine.config import Config, load_toml, save_toml
 from engine.errors import ConfigError, StateError
-from engine.files import write_json
+from engine.files import remove_stale_temporaries, write_json
 from engine.packer import Packer
 from engine.randomwalk import random_walk
 from engine.report import build_report, write_history_csv
 from engine.runner import Observer, Runner
 from engine.schedule import schedule_of
 from engine.status import Status
+from fiberstudio.outputs import check_target, probe_folder
 from fiberstudio.progress import ProgressBar
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3
@@ -170,15 +170,10 @@ def check_outputs(outp: Path, names: list[str]) -> None:
         p = outp / name
         if p.is_dir():
             raise ConfigError(str(p), None, "is a directory, cannot write the output file")
-    probe = outp / f".pack.{os.getpid()}.probe.tmp"
     try:
-        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        os.close(fd)
+        probe_folder(outp, "pack")
     except OSError as e:
         raise ConfigError(str(outp), None, f"cannot write in the output folder: {e.strerror or e}") from None
-    finally:
-        with contextlib.suppress(OSError):
-            probe.unlink()
 
 
 def _write(path: Path, write: Callable[[], None]) -> None:
@@ -279,11 +274,10 @@ def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_
     check_outputs(outp, _output_names(config=not resume, checkpoint=bool(checkpoint_every), snapshot=snapshot,
                                       exports=exports))
     check_contacts_path(contacts)
+    remove_stale_temporaries(outp)  # left by a writer killed inside an atomic write (a checkpoint, an export)
     if resume:
         ck = outp / CHECKPOINT
         cfg = load_toml(outp / "config.toml")
-        for stale in outp.glob(f".{CHECKPOINT}.*.tmp"):  # left by a kill during a checkpoint write
-            stale.unlink(missing_ok=True)
         if ck.exists():
             _check_resume_config(cfg, ck)
             runner = Runner.load(str(ck), cfg)
@@ -305,10 +299,9 @@ def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_
         extra.append(_Callback(on_step))
     initial, end_error = _drive(runner, quiet, [*extra, *observers])
     status = runner.status
-    _write(outp / "state.npz", lambda: runner.save(str(outp / "state.npz")))
     report = _report(runner, initial, end_error, t_start)
     _write_results(outp, runner, report, end_error, quiet=quiet, snapshot=snapshot, exports=exports,
-                   contacts=contacts, state=False, raise_error=True)
+                   contacts=contacts, raise_error=True)
     return PackResult(str(status), report, outp, packer, runner)
 
 
@@ -339,14 +332,13 @@ def _report(runner: Runner, initial: dict | None, end_error: Exception | None, t
 
 
 def _write_results(outp: Path, runner: Runner, report: dict, end_error: Exception | None, *, quiet: bool,
-                   snapshot: bool, exports: tuple[str, ...], contacts: str | Path | None, state: bool,
+                   snapshot: bool, exports: tuple[str, ...], contacts: str | Path | None,
                    raise_error: bool) -> None:
-    """Write a finished run's files into ``outp``: ``state.npz`` (with ``state``), ``report.json``,
+    """Write a finished run's files into ``outp``: ``state.npz``, ``report.json``,
     ``history.csv``, and unless the end step failed the snapshot, the exports and the contacts CSV; remove the
     optional outputs of an earlier run that this one did not write; re-raise a failed end step (``raise_error``)."""
     packer = runner.packer
-    if state:
-        _write(outp / "state.npz", lambda: runner.save(str(outp / "state.npz")))
+    _write(outp / "state.npz", lambda: runner.save(str(outp / "state.npz")))
     _write(outp / "report.json", lambda: write_json(outp / "report.json", report))
     _write(outp / "history.csv", lambda: write_history_csv(packer, outp / "history.csv"))
     written: set[str] = set()
@@ -399,7 +391,7 @@ def save_run(runner: Runner, report: dict, out: str | Path, *, snapshot: bool = 
         _write(outp / "config.toml", lambda: save_toml(cfg, outp / "config.toml"))
         error = RuntimeError(report["error"]) if report.get("error") else None
         _write_results(outp, runner, report, error, quiet=quiet, snapshot=snapshot, exports=exports,
-                       contacts=contacts, state=True, raise_error=False)
+                       contacts=contacts, raise_error=False)
     finally:
         lock.release()
     return outp
@@ -409,12 +401,7 @@ def check_contacts_path(path: str | Path | None) -> None:
     """A contacts CSV path that cannot be written is refused before any work (key ``contacts``)."""
     if path is None:
         return
-    from fiberstudio.outputs import check_target
-
-    try:
-        check_target(path)
-    except ConfigError as e:
-        raise ConfigError("contacts", str(path), e.reason) from None
+    check_target(path, key="contacts")
 
 
 def write_contacts(packer: Packer, path: str | Path) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ from fiberstudio.outputs import check_target, vtk_quiet, write_output  # noqa: E
 from fiberstudio.scene import Scene, check_color_by, check_mode, state_values  # noqa: E402
 
 __all__ = ["IMAGE_SUFFIXES", "VIEWS", "check_image_path", "check_size", "check_view", "render_image", "render_state",
-           "render_system", "write_image", "write_png"]
+           "render_system", "setup_camera", "tube_sides", "write_image", "write_png"]
 
 #: view name -> (direction from the focal point to the camera, view up)
 VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
@@ -79,10 +80,19 @@ def check_image_path(path: str | os.PathLike[str]) -> str:
     return fmt
 
 
-def setup_camera(plotter: Any, scene: Scene, view: str = "iso", parallel: bool = False) -> None:
-    """Point the plotter's camera at the scene from a named view and fit everything in."""
+def tube_sides(n_balls: int) -> int:
+    """Sides of the tubes of a render of ``n_balls`` balls: 12, or 8 above `AUTO_SIDES_BALLS` balls."""
+    return 12 if n_balls <= AUTO_SIDES_BALLS else 8
+
+
+def setup_camera(plotter: Any, scene: Scene, view: str = "iso", parallel: bool = False,
+                 bounds: Sequence[float] | None = None) -> None:
+    """Point the plotter's camera at the scene from a named view and fit everything in.
+
+    ``bounds`` (6 floats: x0, x1, y0, y1, z0, z1) is what the camera is fitted to; default: the scene's bounds.
+    """
     direction, up = VIEWS[check_view(view)]
-    b = np.array(scene.bounds(), dtype=np.float64)
+    b = np.array(scene.bounds() if bounds is None else bounds, dtype=np.float64)
     centre = 0.5 * (b[0::2] + b[1::2])
     d = np.asarray(direction, dtype=np.float64)
     # the renderer's camera, not ``plotter.camera``: a first access of that resets the camera with a render
@@ -129,7 +139,7 @@ def render_image(system: FiberSystem, *, color_by: str = "fiber", mode: str = "u
     if problem:
         raise RuntimeError(problem)
     if n_sides is None:
-        n_sides = 12 if system.n_balls <= AUTO_SIDES_BALLS else 8
+        n_sides = tube_sides(system.n_balls)
     scene = Scene(system, color_by=color_by, mode=mode, balls=balls, overlap=overlap, force=force, n_sides=n_sides)
     plotter = pv.Plotter(off_screen=True, window_size=(w, h), lighting="none")
     try:

@@ -41,6 +41,7 @@ from typing import Any
 
 from engine.config import FIELDS, GROUPS, Config, is_dist_subkey, load_toml, read_input_file
 from engine.errors import ConfigError, StateError
+from engine.files import remove_stale_temporaries
 from engine.tuning import set_threads
 
 SWEEP_KEYS = ("preset", "base", "grid", "zip", "seeds", "pack")
@@ -412,6 +413,20 @@ def _clean_run_dir(rd: Path) -> None:
             pass
 
 
+def _clear_done(rd: Path) -> None:
+    """Remove the temporary files a kill left in a finished realization's folder (a snapshot's, say; a run
+    clears its own in `fiberstudio.jobs.pack.run_pack`), while holding the folder's lock; a folder another
+    process is writing is left to it."""
+    from fiberstudio.jobs.lock import acquire
+
+    try:
+        lock = acquire(rd, "fiberstudio sweep", echo=lambda _text: None)
+    except ConfigError:
+        return
+    with lock:
+        remove_stale_temporaries(rd)
+
+
 def row_from_report(rep: dict) -> dict:
     """The results.csv fields of a report.json."""
     final = rep.get("final") or {}
@@ -458,9 +473,8 @@ def run_one(config: dict, run_dir: str, *, checkpoint_every: int = 0, exports: t
         set_threads(threads, clamp=True)
         cfg = Config(config)
         state = realization_state(rd, cfg)
-        for stale in rd.glob(".*.tmp"):  # a worker killed (SIGKILL) in an atomic write leaves its temporary file
-            stale.unlink(missing_ok=True)
         if state == "done":
+            _clear_done(rd)
             rep = _read_report(rd) or {}
             action = "skipped"
         else:
@@ -750,29 +764,25 @@ def _run_inline(todo: list[Realization], runs: Path, kw: dict, table: ResultsTab
                 quiet: bool) -> None:
     """Run the realizations one after the other in this process (:func:`run_one`, as a worker would), writing
     ``results.csv`` after each; numba's thread count of this thread is put back afterwards."""
-    import numba
+    from engine import tuning
+    from fiberstudio.progress import ProgressBar
 
-    before = numba.get_num_threads()
-    bar = None
-    if not quiet:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_all, initial=skipped, unit="run", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    bar = ProgressBar(n_all, quiet=quiet, unit="run", initial=skipped)
     try:
-        for rz in todo:
-            table.set(rz, run_one(rz.config.to_dict(), str(runs / rz.run_id), **kw))
-            table.write()
-            if bar is not None:
-                bar.update(1)
+        with tuning.threads(None):  # run_one sets each realization's count
+            for rz in todo:
+                table.set(rz, run_one(rz.config.to_dict(), str(runs / rz.run_id), **kw))
+                table.write()
+                bar.done()
     finally:
-        numba.set_num_threads(before)
-        if bar is not None:
-            bar.close()
+        bar.close()
 
 
 def _run_futures(client: Any, todo: list[Realization], runs: Path, kw: dict, table: ResultsTable,
                  n_all: int, skipped: int, quiet: bool) -> None:
     from dask.distributed import as_completed
+
+    from fiberstudio.progress import ProgressBar
 
     token = uuid.uuid4().hex[:8]
     futs = {}
@@ -780,11 +790,7 @@ def _run_futures(client: Any, todo: list[Realization], runs: Path, kw: dict, tab
         f = client.submit(run_one, rz.config.to_dict(), str(runs / rz.run_id), **kw, pure=False,
                           key=f"pack-{rz.run_id}-{token}")
         futs[f] = rz
-    bar = None
-    if not quiet:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_all, initial=skipped, unit="run", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    bar = ProgressBar(n_all, quiet=quiet, unit="run", initial=skipped)
     try:
         for f in as_completed(futs):
             rz = futs[f]
@@ -795,14 +801,11 @@ def _run_futures(client: Any, todo: list[Realization], runs: Path, kw: dict, tab
             table.set(rz, res)
             table.write()
             f.release()
-            if bar is not None:
-                c = table.counts()
-                bar.set_postfix_str(", ".join(f"{k} {v}" for k, v in sorted(c.items()) if k != "pending"),
-                                    refresh=False)
-                bar.update(1)
+            c = table.counts()
+            bar.note(", ".join(f"{k} {v}" for k, v in sorted(c.items()) if k != "pending"))
+            bar.done()
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
         pending = [f for f in futs if not f.done()]
         if pending:
             client.cancel(pending)

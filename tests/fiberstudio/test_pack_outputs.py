@@ -199,3 +199,16 @@ def test_stale_snapshot_and_exports_are_removed(tmp_path, one_thread):
     assert res.status == "random_walk"
     assert sorted(p.name for p in d.iterdir()) == sorted([*OUTPUTS, "notes.txt"])
     assert np.isfinite(res.report["final"]["volume_fraction"])
+
+
+def test_stale_temporaries_are_removed_and_other_dotfiles_kept(tmp_path, one_thread):
+    """A writer killed inside an atomic write leaves its temporary (with the target's suffix for the exports and
+    the snapshot); the next run in the folder removes it under the lock and keeps the folder's other files."""
+    d = tmp_path / "out"
+    d.mkdir()
+    for name in (".fibers.vtp.123.tmp.vtp", ".snapshot.png.123.tmp.png", ".checkpoint.npz.123.tmp"):
+        (d / name).write_bytes(b"half")
+    (d / ".keep-me").write_text("a user's dotfile")
+    res = run_pack(Config({**TINY_CFG, "packing": {"max_steps": 0}}), d, snapshot=False)
+    assert res.status == "random_walk"
+    assert sorted(p.name for p in d.iterdir()) == sorted([*OUTPUTS, ".keep-me"])

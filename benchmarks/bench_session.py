@@ -476,7 +476,7 @@ def check_sweep(out: str | Path) -> tuple[list[str], dict[str, Any]]:
 
 
 # -------------------------------------------------------------------------------------------------- figures
-def _child(args: list[str], timeout: float, gui: bool = False) -> dict[str, Any]:
+def run_child(args: list[str], timeout: float, gui: bool = False) -> dict[str, Any]:
     """Run ``python -m benchmarks.bench_session ARGS --json`` in a fresh process (under xvfb-run for the GUI
     when there is no display) and return its JSON."""
     cmd = [sys.executable, "-m", "benchmarks.bench_session", *args, "--json"]
@@ -497,14 +497,20 @@ def _child(args: list[str], timeout: float, gui: bool = False) -> dict[str, Any]
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+#: (cycles, warm-up cycles) of the GUI session and (packings, warm-up packings) of the worker's: quick (the
+#: sizes of ``make test``, tests/fiberstudio/test_long_session.py) and full
+QUICK_GUI, FULL_GUI = (15, 5), (200, 20)
+QUICK_WORKER, FULL_WORKER = (40, 10), (500, 50)
+
+
 def run(quick: bool = False) -> dict[str, float]:
     """The three measurements; quick: the sizes of ``make test``."""
     out: dict[str, float] = {}
-    cycles, warm_c = (15, 5) if quick else (200, 20)
-    packings, warm_p = (40, 10) if quick else (500, 50)
+    cycles, warm_c = QUICK_GUI if quick else FULL_GUI
+    packings, warm_p = QUICK_WORKER if quick else FULL_WORKER
     points, seeds, kills = (3, 8, 2) if quick else (4, 50, 4)
 
-    w = _child(["worker", "--packings", str(packings), "--warmup", str(warm_p)], timeout=3600)
+    w = run_child(["worker", "--packings", str(packings), "--warmup", str(warm_p)], timeout=3600)
     out.update({"worker_packings": w["packings"], "worker_rss_after_warmup_mb": w["rss_after_warmup_mb"],
                 "worker_rss_end_mb": w["rss_end_mb"], "worker_rss_growth_pct": w["rss_growth_pct"],
                 "worker_s_per_packing": w["seconds_per_item"]})
@@ -523,7 +529,7 @@ def run(quick: bool = False) -> dict[str, float]:
         print(f"bench_session: killed sweep: {p}", file=sys.stderr)
 
     try:
-        g = _child(["gui", "--cycles", str(cycles), "--warmup", str(warm_c)], timeout=7200, gui=True)
+        g = run_child(["gui", "--cycles", str(cycles), "--warmup", str(warm_c)], timeout=7200, gui=True)
     except (RuntimeError, subprocess.TimeoutExpired) as e:
         print(f"bench_session: GUI session not measured: {e}", file=sys.stderr)
         out["gui_cycles"] = 0

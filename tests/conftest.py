@@ -47,12 +47,10 @@ def offscreen_rendering():
 @pytest.fixture
 def one_thread():
     """Pack with one numba thread (far faster on a shared, loaded machine; results do not depend on it)."""
-    import numba
+    from tests.systems import one_numba_thread
 
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+    with one_numba_thread():
+        yield
 
 
 @pytest.fixture
@@ -67,15 +65,19 @@ def gui_platform():
     this fixture fails with one line naming what is missing, instead of Qt aborting the whole run.
 
     ``FIBERSTUDIO_REQUIRE_GUI`` (set by ``make test`` when it has no ``xvfb-run``) turns "no display" from a
-    skip into that failure.
+    skip into that failure. This is the one place that decides skip or fail (`tests.gui.marks.GUI_MARKS` only
+    requests this fixture): "no display" means neither ``DISPLAY`` nor ``WAYLAND_DISPLAY`` is set
+    (`tests.gui.marks.have_display`); a Wayland session without ``DISPLAY`` fails here with the probe's line, as
+    the app needs Qt's xcb platform.
     """
     import sys
 
     if sys.platform in ("win32", "darwin"):
         return
     from fiberstudio.sysprobe import gui_problem, static_problem
+    from tests.gui.marks import have_display
 
-    if not os.environ.get("DISPLAY"):
+    if not have_display():
         need = os.environ.get("FIBERSTUDIO_REQUIRE_GUI")
         if need:
             libs = static_problem()

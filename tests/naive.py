@@ -11,7 +11,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 __all__ = ["reference_step", "friction", "angle_target", "pair_overlaps", "max_overlap", "reference_shrink",
-           "stop_limit", "fiber_ids", "pairs_within"]
+           "stop_limit", "fiber_ids", "pairs_within", "smallest_gap", "kappa_ratios"]
 
 
 def fiber_ids(offsets: np.ndarray) -> np.ndarray:
@@ -152,3 +152,32 @@ def pairs_within(x, offsets, box, dist: float, related_path: int = 5) -> np.ndar
         p, q = np.nonzero((dd < dist) & ~related & (rows[:, None] != idx[None, :]))
         out.append(np.stack([rows[p], q], axis=1))
     return np.concatenate(out) if out else np.zeros((0, 2), dtype=np.int64)
+
+
+def smallest_gap(s, related_path: int = 5) -> float:
+    """The smallest surface gap ``d - r_p - r_q`` over every non-related pair of ``s`` (minimum image), without a
+    tree."""
+    ov = pair_overlaps(s.x, s.r, s.offsets, s.box, related_path)  # r_p + r_q - d, 0 for related pairs
+    n = s.n_balls
+    iu = np.triu_indices(n, 1)
+    fid = np.repeat(np.arange(s.n_fibers), np.diff(s.offsets))
+    related = (fid[iu[0]] == fid[iu[1]]) & (np.abs(iu[0] - iu[1]) <= related_path)
+    return float((-ov[iu])[~related].min())
+
+
+def kappa_ratios(x: np.ndarray, offsets: np.ndarray, walk_x: np.ndarray) -> tuple[float, float]:
+    """kappa1-hat and kappa2-hat of ``x`` over the walk's, from SPEC 4's formulas written out per fiber."""
+    def hats(xx):
+        v1, v2 = [], []
+        for a, b in zip(offsets[:-1], offsets[1:]):
+            d = np.diff(xx[a:b], axis=0)
+            mu = d / np.linalg.norm(d, axis=1)[:, None]
+            chord = xx[b - 1] - xx[a]
+            chord = chord / np.linalg.norm(chord)
+            v1.append(((mu - chord) ** 2).sum(axis=1).mean())
+            if len(mu) > 1:
+                v2.append(((mu[1:] - mu[:-1]) ** 2).sum(axis=1).sum() / (len(mu) - 1))
+        return 1.0 / np.mean(v1), 2.0 / np.mean(v2)
+
+    k, w = hats(x), hats(walk_x)
+    return k[0] / w[0], k[1] / w[1]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -44,3 +46,43 @@ def make_sweep_folder(folder: Path, text: str) -> Path:
         table.set(rz, run_one(rz.config.to_dict(), str(folder / "runs" / rz.run_id)))
     table.write()
     return folder
+
+
+# a dilute system in a long window: the paper's criterion is met with overlaps left (it counts fibers, not balls)
+DILUTE = {"seed": 3, "window": {"size": [40.0, 200.0, 60.0]}, "fibers": {"count": 40, "length": 20.0, "radius": 2.0},
+          "estimators": {"every": 0}}
+
+
+def state_digest(s) -> str:
+    """SHA-256 of a system's centres and radii (no history: `digest` adds it for a packer)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(s.x).tobytes())
+    h.update(np.ascontiguousarray(s.r).tobytes())
+    return h.hexdigest()
+
+
+@contextmanager
+def one_numba_thread() -> Iterator[None]:
+    """Pack with one numba thread inside the block (for fixtures of any scope; ``conftest.one_thread`` uses it)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
+
+
+def stretch_chain(pk, fiber: int = 5, periods: float = 200.0) -> str:
+    """Stretch one fiber of ``pk``'s system along its chord to ``periods`` times the largest window side (the
+    packing then diverges: the neighbour list cannot hold the image shifts). Returns ``"stretched"``."""
+    s = pk.system
+    a, b = s.offsets[fiber], s.offsets[fiber + 1]
+    s.x[a:b] = s.x[a] + (s.x[a:b] - s.x[a]) * (periods * float(np.max(s.box)) / np.linalg.norm(s.x[b - 1] - s.x[a]))
+    return "stretched"
+
+
+def poison(pk, ball: int = 3) -> None:
+    """Set one ball centre of ``pk``'s system to NaN (the next step gives non-finite forces)."""
+    pk.system.x[ball] = np.nan

@@ -16,7 +16,7 @@ from engine.presets import preset
 from engine.randomwalk import random_walk
 from engine.report import build_report
 from engine.runner import Runner
-from tests.naive import pair_overlaps
+from tests.naive import smallest_gap as naive_smallest_gap
 
 CASES = {
     "small": {"seed": 2, "window": {"size": 24.0}, "fibers": {"count": 12, "length": 8.0, "radius": 1.2}},
@@ -28,16 +28,6 @@ CASES = {
     "repulsion end step": {"seed": 3, "window": {"size": 24.0}, "fibers": {"count": 20, "length": 8.0, "radius": 1.0},
                            "packing": {"end_step": "repulsion"}},
 }
-
-
-def naive_smallest_gap(s, related_path=5) -> float:
-    """Over every pair (minimum image), without a tree."""
-    ov = pair_overlaps(s.x, s.r, s.offsets, s.box, related_path)  # r_p + r_q - d, 0 for related pairs
-    n = s.n_balls
-    iu = np.triu_indices(n, 1)
-    fid = np.repeat(np.arange(s.n_fibers), np.diff(s.offsets))
-    related = (fid[iu[0]] == fid[iu[1]]) & (np.abs(iu[0] - iu[1]) <= related_path)
-    return float((-ov[iu])[~related].min())
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -19,13 +19,7 @@ from engine.randomwalk import random_walk
 from engine.runner import Runner
 from engine.system import FiberSystem
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest's: one numba thread for every test here
 
 
 def dense_cfg(**packing) -> Config:

@@ -25,13 +25,7 @@ from engine.randomwalk import (
 )
 from engine.sampling import beta_orientations
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest's: one numba thread for every test here
 
 
 def small_cfg(**over) -> Config:
@@ -440,7 +434,6 @@ def test_walk_has_the_bits_of_the_scalar_walk(over):
 
 
 def test_parallel_and_serial_walks_same_bits(monkeypatch):
-
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has a single thread on this machine")
     cfg = small_cfg(fibers__count=300, fibers__length={"dist": "uniform", "low": 5.0, "high": 40.0},

@@ -4,7 +4,6 @@ with the collective translation. The walk is kept with the state, so a run resum
 
 from __future__ import annotations
 
-import hashlib
 import math
 
 import numpy as np
@@ -18,6 +17,9 @@ from engine.randomwalk import random_walk
 from engine.report import BAND_KAPPA1, BAND_KAPPA2
 from engine.runner import Observer, Runner
 from engine.schedule import SCHEDULES, get_schedule
+from tests.naive import kappa_ratios
+from tests.systems import DILUTE, one_numba_thread
+from tests.systems import state_digest as digest
 
 TWO = {"name": "two", "rounds": [
     {"name": "a", "steps": 60, "stop": "steps"},
@@ -27,29 +29,14 @@ BASE = {"seed": 5, "window": {"size": 40.0}, "fibers": {"count": 50, "length": 2
         "packing": {"schedule": TWO}, "estimators": {"every": 20, "voxel_size": 2.0}}
 
 
-def digest(s) -> str:
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(s.x).tobytes())
-    h.update(np.ascontiguousarray(s.r).tobytes())
-    return h.hexdigest()
-
-
-def kappa_ratios(x: np.ndarray, offsets: np.ndarray, walk_x: np.ndarray) -> tuple[float, float]:
-    """kappa1-hat and kappa2-hat of ``x`` over the walk's, from SPEC 4's formulas written out per fiber."""
-    def hats(xx):
-        v1, v2 = [], []
-        for a, b in zip(offsets[:-1], offsets[1:]):
-            d = np.diff(xx[a:b], axis=0)
-            mu = d / np.linalg.norm(d, axis=1)[:, None]
-            chord = xx[b - 1] - xx[a]
-            chord = chord / np.linalg.norm(chord)
-            v1.append(((mu - chord) ** 2).sum(axis=1).mean())
-            if len(mu) > 1:
-                v2.append(((mu[1:] - mu[:-1]) ** 2).sum(axis=1).sum() / (len(mu) - 1))
-        return 1.0 / np.mean(v1), 2.0 / np.mean(v2)
-
-    k, w = hats(x), hats(walk_x)
-    return k[0] / w[0], k[1] / w[1]
+@pytest.fixture(scope="module")
+def ref():
+    """The full reference run of BASE (one numba thread), shared by the parametrised resume test."""
+    with one_numba_thread():
+        cfg = Config(BASE)
+        run = Runner(Packer(random_walk(cfg), cfg))
+        run.run()
+    return run
 
 
 def test_a_restart_round_starts_from_the_walk(one_thread):
@@ -73,18 +60,22 @@ def test_a_restart_round_starts_from_the_walk(one_thread):
 
 
 @pytest.mark.parametrize("at", [30, 60, 150, 261])
-def test_resume_in_any_round_around_a_restart_is_bit_for_bit(tmp_path, one_thread, at):
-    """A checkpoint before the restart (it must hold the walk), at its start, inside it and after it."""
+def test_resume_in_any_round_around_a_restart_is_bit_for_bit(tmp_path, one_thread, ref, at):
+    """A checkpoint before the restart (it must hold the walk), at its start, inside it and after it.
+
+    The checkpoint is written by an observer after step ``at``, and that run stops there: ``advance(at)`` would
+    first close a round that ends at ``at`` and begin the next (at 60 the restart), a different checkpoint."""
     cfg = Config(BASE)
-    ref = Runner(Packer(random_walk(cfg), cfg))
-    ref.run()
+    saved = []
 
     class SaveAt(Observer):
         def step(self, runner, rec):
             if runner.packer.step_count == at:
                 runner.save(str(tmp_path / "ck.npz"))
+                saved.append(at)
 
-    Runner(Packer(random_walk(cfg), cfg), observers=[SaveAt()]).run()
+    Runner(Packer(random_walk(cfg), cfg), observers=[SaveAt()]).run(should_stop=lambda: bool(saved))
+    assert saved == [at]
     again = Runner.load(str(tmp_path / "ck.npz"), cfg)
     assert again.run() == ref.status
     assert digest(again.packer.system) == digest(ref.packer.system)
@@ -159,8 +150,7 @@ def test_auto_restarts_where_the_paper_round_bent_stiff_fibers(one_thread):
 
 def test_auto_does_not_restart_where_the_structure_held(one_thread):
     """The dilute case: the paper's criterion is met with overlaps left, with the fibers' shape kept."""
-    cfg = Config({"seed": 3, "window": {"size": [40.0, 200.0, 60.0]},
-                  "fibers": {"count": 40, "length": 20.0, "radius": 2.0}, "estimators": {"every": 0}})
+    cfg = Config(DILUTE)
     run, walk, got = _paper_end(cfg)
     k1, k2 = kappa_ratios(got["x"], walk.offsets, walk.x)
     assert not got["accepted"] and k1 >= BAND_KAPPA1 and k2 >= BAND_KAPPA2

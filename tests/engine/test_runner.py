@@ -4,7 +4,6 @@ the rounds of auto where the paper's scheme leaves overlaps, ramps, budgets, and
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import signal
@@ -26,19 +25,11 @@ from engine.status import Status
 from fiberstudio.jobs.pack import CHECKPOINT, run_pack
 from fiberstudio.reproduce.check import overlap_check
 from tests.naive import max_overlap
+from tests.systems import DILUTE  # a dilute system in a long window: the paper's criterion met with overlaps left
+from tests.systems import state_digest as digest
 
-# a dilute system in a long window: the paper's criterion is met with overlaps left (it counts fibers, not balls)
-DILUTE = {"seed": 3, "window": {"size": [40.0, 200.0, 60.0]}, "fibers": {"count": 40, "length": 20.0, "radius": 2.0},
-          "estimators": {"every": 0}}
 SMALL = {"seed": 2, "window": {"size": 24.0}, "fibers": {"count": 12, "length": 8.0, "radius": 1.2},
          "estimators": {"every": 0}}
-
-
-def digest(s) -> str:
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(s.x).tobytes())
-    h.update(np.ascontiguousarray(s.r).tobytes())
-    return h.hexdigest()
 
 
 def paper_by_hand(cfg: Config) -> tuple[str, str]:

@@ -6,7 +6,6 @@ import io
 import json
 import math
 
-import numba
 import numpy as np
 import pytest
 
@@ -16,13 +15,7 @@ from engine.packer import Packer
 from engine.randomwalk import random_walk
 from engine.state import load_state, save_state
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest's: one numba thread for every test here
 
 
 CFG = {"seed": 8, "window": {"size": [20.0, 22.0, 24.0]}, "fibers": {"count": 10, "length": 8.0, "radius": 1.2},

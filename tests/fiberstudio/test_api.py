@@ -31,14 +31,10 @@ def small(fs):
 
 @pytest.fixture(scope="module")
 def res(fs, small):
-    import numba
+    from tests.systems import one_numba_thread
 
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
+    with one_numba_thread():
         return fs.pack(small, progress=False)
-    finally:
-        numba.set_num_threads(old)
 
 
 def test_the_api_page_runs_as_a_doctest(one_thread):

@@ -291,12 +291,29 @@ INT_KEYS = sorted(k for k, f in FIELDS.items() if f.kind in ("int", "optint", "s
 NAN_TEXT = ("nan", "inf", "-inf", "+nan", "-nan", "+inf")
 
 
-def _valid_config(text: str) -> bool:
+def _accepts(reader, arg) -> bool:
+    """Whether ``reader(arg)`` reads it without a ConfigError (the config, sweep and centre-line readers)."""
     try:
-        loads_toml(text)
+        reader(arg)
     except ConfigError:
         return False
     return True
+
+
+def _damaged_toml(draw, good: bytes, reader) -> tuple[str, bytes, bool]:
+    """Byte damage of the valid TOML file ``good`` that ``reader`` refuses: (what, file bytes, parses as TOML)."""
+    data = draw(byte_damage(good))
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        return "bytes (not UTF-8)", data, False
+    assume(not _accepts(reader, text))
+    try:
+        tomllib.loads(text)
+        parses = True
+    except (tomllib.TOMLDecodeError, ValueError):
+        parses = False
+    return "bytes", data, parses
 
 
 def _set_line(key: str, value: str) -> str:
@@ -310,18 +327,7 @@ def bad_config_text(draw) -> tuple[str, bytes, bool]:
     good = dumps_toml(Config(CFG)).encode()
     kind = draw(st.sampled_from(["bytes", "nonfinite", "wrong_type"]))
     if kind == "bytes":
-        data = draw(byte_damage(good))
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError:
-            return "bytes (not UTF-8)", data, False
-        assume(not _valid_config(text))
-        try:
-            tomllib.loads(text)
-            parses = True
-        except (tomllib.TOMLDecodeError, ValueError):
-            parses = False
-        return "bytes", data, parses
+        return _damaged_toml(draw, good, loads_toml)
     if kind == "nonfinite":
         key = draw(st.sampled_from(FLOAT_KEYS))
         v = draw(st.sampled_from(NAN_TEXT))
@@ -361,31 +367,12 @@ def test_pack_with_a_damaged_config(case, fresh, capsys):
 
 
 # ------------------------------------------------------------------------------------------------ sweep TOML
-def _valid_sweep(text: str) -> bool:
-    try:
-        loads_sweep(text)
-    except ConfigError:
-        return False
-    return True
-
-
 @st.composite
 def bad_sweep_text(draw) -> tuple[str, bytes, bool]:
     kind = draw(st.sampled_from(["bytes", "nonfinite", "wrong_type"]))
     good = SWEEP.encode()
     if kind == "bytes":
-        data = draw(byte_damage(good))
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError:
-            return "bytes (not UTF-8)", data, False
-        assume(not _valid_sweep(text))
-        try:
-            tomllib.loads(text)
-            parses = True
-        except (tomllib.TOMLDecodeError, ValueError):
-            parses = False
-        return "bytes", data, parses
+        return _damaged_toml(draw, good, loads_sweep)
     if kind == "nonfinite":
         v = draw(st.sampled_from(NAN_TEXT))
         where = draw(st.sampled_from(["grid", "base", "zip"]))
@@ -444,22 +431,12 @@ def test_the_strategies_make_bad_files_only(arrays, run_dir):
     damage is judged by sees the original arrays in the original file."""
     assert _same_arrays((run_dir / "checkpoint.npz").read_bytes(), arrays)
     assert zipfile.is_zipfile(run_dir / "checkpoint.npz")
-    assert _valid_config(dumps_toml(Config(CFG))) and _valid_sweep(SWEEP)
+    assert _accepts(loads_toml, dumps_toml(Config(CFG))) and _accepts(loads_sweep, SWEEP)
 
 
 # ------------------------------------------------------------------------------------------------ fit inputs
 FIT_CSV = "fiber_id,x,y,z,radius\n" + "".join(f"{f},{i * 0.5},{f * 2.0},{0.1 * i},1.0\n"
                                               for f in range(4) for i in range(6))
-
-
-def _readable_centrelines(path: Path) -> bool:
-    from fiberstudio.centrelines import read_centrelines
-
-    try:
-        read_centrelines(path)
-    except ConfigError:
-        return False
-    return True
 
 
 @st.composite
@@ -494,7 +471,9 @@ def _fit_on(data: bytes, suffix: str, fresh, capsys) -> None:
     d = fresh()
     bad = d.parent / f"bad{suffix}"
     bad.write_bytes(data)
-    assume(not _readable_centrelines(bad))
+    from fiberstudio.centrelines import read_centrelines
+
+    assume(not _accepts(read_centrelines, bad))
     before = _files(d)
     code = main(["fit", str(bad), "-o", str(d / "fit.toml"), "--no-pack", "--quiet"])
     _one_error_line(capsys, code, (str(bad),))

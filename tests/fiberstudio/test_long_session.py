@@ -19,24 +19,17 @@ thousands.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
-
+from benchmarks.bench_session import QUICK_GUI, QUICK_WORKER, run_child
 from tests.gui.marks import gui_test
 
-ROOT = Path(__file__).resolve().parents[2]
+CYCLES, WARM_CYCLES = QUICK_GUI  # run(quick=True)'s sizes: 15 cycles after 5, 40 packings after 10
+PACKINGS, WARM_PACKINGS = QUICK_WORKER
 
 
-def _session(args: list[str], **env_over: str) -> dict:
-    env = dict(os.environ)
-    env.update(NUMBA_NUM_THREADS="1", **env_over)
-    res = subprocess.run([sys.executable, "-m", "benchmarks.bench_session", *args, "--json"], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=1200)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(res.stdout.strip().splitlines()[-1])
+def _session(args: list[str], gui: bool = False) -> dict:
+    """bench_session's own child runner (one numba thread; xcb for the GUI): a failed child raises with the tail
+    of its stderr."""
+    return run_child(args, timeout=1200, gui=gui)
 
 
 def _no_leftovers(res: dict, n: int) -> None:
@@ -49,7 +42,7 @@ def _no_leftovers(res: dict, n: int) -> None:
 
 @gui_test
 def test_gui_session_does_not_grow():
-    res = _session(["gui", "--cycles", "15", "--warmup", "5", "--steps", "40"], QT_QPA_PLATFORM="xcb")
+    res = _session(["gui", "--cycles", str(CYCLES), "--warmup", str(WARM_CYCLES), "--steps", "40"], gui=True)
     assert res["cycles"] == 15 and res["n"] == 10
     assert 1500 <= res["n_balls"] <= 2500
     assert res["steps_per_run_min"] >= 40
@@ -58,7 +51,7 @@ def test_gui_session_does_not_grow():
 
 
 def test_worker_session_does_not_grow():
-    res = _session(["worker", "--packings", "40", "--warmup", "10"])
+    res = _session(["worker", "--packings", str(PACKINGS), "--warmup", str(WARM_PACKINGS)])
     assert res["packings"] == 40 and res["n"] == 30
     assert set(res["statuses"]) <= {"converged", "not_converged"}, res["statuses"]  # and no "no_snapshot"
     assert sum(res["statuses"].values()) == 40

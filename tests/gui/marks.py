@@ -7,18 +7,20 @@ import sys
 
 import pytest
 
-#: a display the window can open on (``make test`` runs the GUI tests under Xvfb)
-HAVE_DISPLAY = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("win32",
-                                                                                                          "darwin")
+
+def have_display() -> bool:
+    """Whether a display is set (``DISPLAY`` or ``WAYLAND_DISPLAY``): the one rule of tests/conftest.py's
+    ``gui_platform`` and of `HAVE_DISPLAY`."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+#: a display the window can open on (``make test`` runs the GUI tests under Xvfb); only for the import guards at
+#: the top of the GUI modules: whether a test skips or fails is decided by conftest.gui_platform alone
+HAVE_DISPLAY = have_display() or sys.platform in ("win32", "darwin")
 #: gui; the Qt platform probed in a child process first (conftest.gui_platform: one failing line per test, no
-#: abort); without a display (and without FIBERSTUDIO_REQUIRE_GUI, which make test sets when xvfb-run is missing)
-#: skipped with the reason
-GUI_MARKS = [
-    pytest.mark.gui,
-    pytest.mark.usefixtures("gui_platform"),
-    pytest.mark.skipif(not HAVE_DISPLAY and not os.environ.get("FIBERSTUDIO_REQUIRE_GUI"),
-                       reason="no display (DISPLAY is not set): run the GUI tests under xvfb-run, as `make test` does"),
-]
+#: abort; without a display skipped with the reason, or failed under FIBERSTUDIO_REQUIRE_GUI, which make test
+#: sets when xvfb-run is missing)
+GUI_MARKS = [pytest.mark.gui, pytest.mark.usefixtures("gui_platform")]
 
 
 def gui_test(fn):

@@ -2,41 +2,10 @@
 
 from __future__ import annotations
 
-import os
+from tests.gui.marks import GUI_MARKS
+from tests.gui.window_helpers import WAIT
 
-import pytest
-
-from tests.gui.marks import GUI_MARKS, HAVE_DISPLAY
-
-pytestmark = GUI_MARKS
-
-if HAVE_DISPLAY:
-    if os.environ.get("QT_QPA_PLATFORM", "").startswith("offscreen") and os.environ.get("DISPLAY"):
-        os.environ["QT_QPA_PLATFORM"] = "xcb"
-    try:
-        import fiberstudio.gui  # noqa: F401  (binds qtpy/pyqtgraph to PySide6)
-    except ImportError:
-        pass
-
-WAIT = 60_000  # ms
-
-
-@pytest.fixture
-def win(qtbot, monkeypatch):
-    from PySide6 import QtWidgets
-
-    from fiberstudio.gui.app import make_app, open_window, style_app
-
-    style_app(make_app())
-    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
-                        staticmethod(lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Discard))
-    w = open_window(size=(1280, 800), preset_name="table1-beta1", generate=False)
-    qtbot.addWidget(w)
-    qtbot.waitExposed(w)
-    qtbot.waitUntil(lambda: w.worker.ready, timeout=WAIT)
-    yield w
-    w.shutdown()
-    w.close()
+pytestmark = GUI_MARKS  # the window fixture `win`: tests/gui/conftest.py
 
 
 def test_fit_menu_loads_the_fitted_config(win, qtbot, tmp_path, monkeypatch):

@@ -15,24 +15,28 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from tests.gui.marks import GUI_MARKS, HAVE_DISPLAY
+from tests.gui.marks import GUI_MARKS
+from tests.gui.window_helpers import (
+    SIZE,
+    WAIT,
+    button,
+    child,
+    click,
+    field,
+    generate,
+    idle,
+    label,
+    make_window,
+    steps,
+    type_into,
+)
+from tests.systems import poison, stretch_chain
 
-pytestmark = GUI_MARKS
-
-if HAVE_DISPLAY:
-    # the 3D widget needs a real platform; an "offscreen" left in the environment would break it
-    if os.environ.get("QT_QPA_PLATFORM", "").startswith("offscreen") and os.environ.get("DISPLAY"):
-        os.environ["QT_QPA_PLATFORM"] = "xcb"
-    try:
-        import fiberstudio.gui  # noqa: F401  (binds qtpy/pyqtgraph to PySide6, sets OMP_WAIT_POLICY)
-    except ImportError:  # the GUI stack is missing: gui_platform names it in each test's one line
-        pass
+pytestmark = GUI_MARKS  # the window fixture `win` and the xcb switch: tests/gui/conftest.py
 
 ROOT = Path(__file__).resolve().parents[2]
 SCREENSHOT = ROOT / "screenshots" / "gui.png"
-SIZE = (1280, 800)
 # Mean absolute difference (0-255, over RGB) between the screenshot and the committed one, after both are
 # averaged down 8x8 (160 x 100 pixels). Measured here: the same state in a fresh window 0.00 (the state is
 # deterministic: fixed preset and seed, not stepped, fixed size, no timings shown); the nearest wrong states
@@ -40,35 +44,6 @@ SIZE = (1280, 800)
 # machine's font rasterizer or GL driver moves text and edges by a pixel, which the 8x8 averaging keeps
 # to about 1-2. 3.0 sits between the two.
 SCREENSHOT_THRESHOLD = 3.0
-WAIT = 60_000  # ms, generous: the first run may compile kernels and shaders
-
-
-# ------------------------------------------------------------------------------------------------ fixtures
-def make_window(qtbot, monkeypatch, **kw):
-    from PySide6 import QtWidgets
-
-    from fiberstudio.gui.app import make_app, open_window, style_app
-
-    style_app(make_app())
-    # closing with unsaved work asks; in tests the answer is "discard" unless a test says otherwise
-    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
-                        staticmethod(lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Discard))
-    kw.setdefault("preset_name", "table1-beta1")
-    kw.setdefault("generate", False)
-    w = open_window(size=SIZE, **kw)
-    qtbot.addWidget(w)
-    qtbot.waitExposed(w)
-    return w
-
-
-@pytest.fixture
-def win(qtbot, monkeypatch):
-    w = make_window(qtbot, monkeypatch)
-    qtbot.waitUntil(lambda: w.worker.ready, timeout=WAIT)
-    yield w
-    w.shutdown()
-    w.close()
-    assert not w.worker.alive
 
 
 class Heartbeat:
@@ -91,71 +66,6 @@ class Heartbeat:
     def stop(self) -> float:
         self.timer.stop()
         return self.max_gap
-
-
-def field(w, key: str):
-    from PySide6 import QtWidgets
-
-    wid = w.findChild(QtWidgets.QWidget, f"field_{key}")
-    assert wid is not None, key
-    if isinstance(wid, QtWidgets.QComboBox) and wid.isEditable():
-        return wid.lineEdit()
-    return wid
-
-
-def type_into(qtbot, w, key: str, text: str) -> None:
-    e = field(w, key)
-    e.setFocus()
-    e.selectAll()
-    e.clear()
-    qtbot.keyClicks(e, text)
-
-
-def child(w, name: str):
-    from PySide6 import QtCore
-
-    c = w.findChild(QtCore.QObject, name)
-    assert c is not None, name
-    return c
-
-
-def label(w, name: str) -> str:
-    from PySide6 import QtWidgets
-
-    lab = w.findChild(QtWidgets.QLabel, name)
-    assert lab is not None, name
-    return lab.text()
-
-
-def button(w, name: str):
-    from PySide6 import QtWidgets
-
-    b = w.findChild(QtWidgets.QAbstractButton, name)
-    assert b is not None, name
-    return b
-
-
-def click(qtbot, b) -> None:
-    from PySide6 import QtCore
-
-    assert b.isEnabled(), b.objectName()
-    qtbot.mouseClick(b, QtCore.Qt.MouseButton.LeftButton)
-
-
-def generate(qtbot, w) -> None:
-    gen = w.view.gen
-    click(qtbot, button(w, "generateButton"))
-    qtbot.waitUntil(lambda: w.view.gen != gen and w.view.scene is not None and label(w, "status_step") == "step 0",
-                    timeout=WAIT)
-
-
-def steps(w) -> int:
-    return w.worker.packer.step_count
-
-
-def idle(qtbot, w) -> None:
-    qtbot.waitUntil(lambda: not w._running and w.worker.events.empty() and not w.worker.running, timeout=WAIT)
-    qtbot.waitUntil(lambda: w._snap is not None and w._snap.seq == w.worker.latest().seq, timeout=WAIT)
 
 
 # ---------------------------------------------------------------------------------------------------- tests
@@ -399,12 +309,7 @@ def test_a_diverging_packing_stops_with_its_reason_in_a_dialog(win, qtbot):
     generate(qtbot, win)
     w = win.worker
 
-    def stretch(pk):
-        s = pk.system
-        a, b = s.offsets[5], s.offsets[6]
-        s.x[a:b] = s.x[a] + (s.x[a:b] - s.x[a]) * (200.0 * 100.0 / np.linalg.norm(s.x[b - 1] - s.x[a]))
-
-    w.submit("call", stretch)
+    w.submit("call", stretch_chain)  # fiber 5 over 200 window periods
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: bool(win.dialogs), timeout=60_000)
     assert "diverged" in win.last_error and "packing.translation_gain" in win.last_error
@@ -866,12 +771,7 @@ def test_the_window_acts_on_typed_events_and_never_on_message_text(win, qtbot):
     assert win._snap is win.model.snap and win.state_dirty == win.model.state_dirty is True
     assert win.windowTitle() == win.model.title
 
-    def stretch(pk):
-        s = pk.system
-        a, b = s.offsets[5], s.offsets[6]
-        s.x[a:b] = s.x[a] + (s.x[a:b] - s.x[a]) * (200.0 * 100.0 / np.linalg.norm(s.x[b - 1] - s.x[a]))
-
-    w.submit("call", stretch)
+    w.submit("call", stretch_chain)  # fiber 5 over 200 window periods
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: bool(win.dialogs), timeout=WAIT)
     stop = [e for e in seen if isinstance(e, RunStopped)][-1]
@@ -888,9 +788,7 @@ def test_the_window_acts_on_typed_events_and_never_on_message_text(win, qtbot):
     qtbot.waitUntil(lambda: label(win, "status_step") == "step 1", timeout=WAIT)
     idle(qtbot, win)
 
-    def poison(pk):  # the step undoes non-finite centres (the packer restores the last good ones)
-        pk.system.x[3] = np.nan
-
+    # ball 3 at NaN: the step undoes non-finite centres (the packer restores the last good ones)
     w.submit("call", poison)
     click(qtbot, button(win, "button_run"))
     qtbot.waitUntil(lambda: bool(win.dialogs), timeout=WAIT)

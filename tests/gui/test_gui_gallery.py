@@ -8,28 +8,19 @@ import numpy as np
 import pytest
 
 from tests.gui.marks import GUI_MARKS
+from tests.gui.window_helpers import WAIT, close_window, make_window
 from tests.systems import make_sweep_folder
 
 pytestmark = GUI_MARKS
-WAIT = 60_000
 SWEEP = Path(__file__).resolve().parents[1] / "fiberstudio" / "references" / "gallery-2x2.toml"
 
 
 @pytest.fixture
 def window(qtbot, monkeypatch):
-    from PySide6 import QtWidgets
-
-    from fiberstudio.gui.app import make_app, open_window, style_app
-
-    style_app(make_app())
-    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
-                        staticmethod(lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Discard))
-    w = open_window(size=(900, 640), preset_name="table1-beta1", generate=False)
-    qtbot.addWidget(w)
-    qtbot.waitExposed(w)
+    """A smaller window, not waiting for its worker (the gallery runs in a child process)."""
+    w = make_window(qtbot, monkeypatch, size=(900, 640))
     yield w
-    w.shutdown()
-    w.close()
+    close_window(w)
 
 
 def _choose(monkeypatch, folder: Path, sheet: Path) -> None:

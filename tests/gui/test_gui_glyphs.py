@@ -1,6 +1,6 @@
 """The step-by-step mode in the app: force toggles, the fiber chooser, Step, the history slider, lesson captions.
 
-Run under Xvfb like tests/gui/test_gui.py (whose window fixture this reuses). The Qt-free state
+Run under Xvfb like tests/gui/test_gui.py (the window fixture `win` is tests/gui/conftest.py's). The Qt-free state
 (`fiberstudio.gui.stepview`) is tested without a window at the end.
 """
 
@@ -10,11 +10,7 @@ import numpy as np
 import pytest
 
 from tests.gui.marks import gui_test as needs_gui
-from tests.gui.test_gui import (
-    WAIT,
-    make_window,
-    win,  # noqa: F401  (the plain window fixture)
-)
+from tests.gui.window_helpers import WAIT, close_window, make_window
 
 
 @pytest.fixture
@@ -22,8 +18,7 @@ def lesson_win(qtbot, monkeypatch):
     w = make_window(qtbot, monkeypatch, preset_name="lesson-crossing", generate=True)
     qtbot.waitUntil(lambda: w.worker.ready and w.model.snap is not None and w.view.scene is not None, timeout=WAIT)
     yield w
-    w.shutdown()
-    w.close()
+    close_window(w)
 
 
 def _forces_of(w):
@@ -99,7 +94,7 @@ def test_caption_toggles_step_and_history(lesson_win, qtbot):
 
 
 @needs_gui
-def test_other_presets_have_no_caption(win):  # noqa: F811
+def test_other_presets_have_no_caption(win):
     from PySide6 import QtWidgets
 
     win.load_preset("lesson-hairpin")

@@ -8,14 +8,10 @@ headless on small systems (its events are typed; a failed step's kind comes from
 from __future__ import annotations
 
 import dataclasses
-import math
-import queue
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from fiberstudio.gui import effects as fx
@@ -24,7 +20,6 @@ from fiberstudio.gui.events import (
     CommandError,
     Done,
     FailureKind,
-    Finished,
     Generated,
     Loaded,
     ParamsApplied,
@@ -38,48 +33,18 @@ from fiberstudio.gui.events import (
 )
 from fiberstudio.gui.model import AppModel, action_states, display_status, live_keys, status_texts
 from fiberstudio.gui.pacing import FrameClock, RunSettings
-from fiberstudio.gui.worker import PackWorker, Snapshot, classify_failure
+from fiberstudio.gui.worker import PackWorker, classify_failure
+from tests.gui.headless import Cfg, finished, new_system, snapshot
+from tests.gui.headless import wait_events as _events
+from tests.systems import poison, stretch_chain
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def snapshot(**over) -> Snapshot:
-    """A snapshot with plain numbers (no packer)."""
-    values = dict(seq=1, gen=1, packer=None, step=0, x=np.zeros((0, 3)), r=np.zeros(0), overlap=np.zeros(0),
-                  force=np.zeros(0), overlap_valid=False, status="running", running=False, total=math.nan,
-                  repulsion=math.nan, recover=math.nan, max_overlap=0.0, stop_limit=12.5, volume_fraction=math.nan,
-                  steps_per_second=0.0, n_hist=0, n_rec=0, end_step_done=False, n_fibers=100, n_balls=2100,
-                  round_name="paper", rounds=(), schedule="auto")
-    values.update(over)
-    return Snapshot(**values)
-
-
-class Cfg:
-    """A stand-in for `engine.config.Config`: ``get(key)`` of every live key."""
-
-    def __init__(self, **values) -> None:
-        self.values = values
-
-    def get(self, key: str):
-        return self.values.get(key, 0)
-
-
-def new_system(cls=Generated, **over):
-    kw = dict(n_fibers=100, n_balls=2100, config=Cfg(), gen=1, step=0, end_step_done=False)
-    kw.update(over)
-    return cls(**kw)
+ROOT = Path(__file__).resolve().parents[2]  # the headless `worker` fixture: tests/gui/conftest.py
 
 
 def stopped(reason: StopReason, **over) -> RunStopped:
     kw = dict(reason=reason, status="running", step=7, kind=RunKind.RUN)
     kw.update(over)
     return RunStopped(**kw)
-
-
-def finished(status: str, **over) -> Finished:
-    kw = dict(status=status, step=40, max_overlap_limit=0.123456, total=1.0, stop_limit=2.0, end_step_done=False)
-    kw.update(over)
-    return Finished(**kw)
 
 
 def dialogs(effects) -> list[fx.ShowDialog]:
@@ -362,29 +327,6 @@ def test_failure_kinds_of_the_engines_words():
     assert classify_failure("the state was saved after a failed step") is FailureKind.OTHER
 
 
-def _events(w: PackWorker, until, timeout: float = 120.0) -> list[WorkerEvent]:
-    out: list[WorkerEvent] = []
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        try:
-            ev = w.events.get(timeout=0.1)
-        except queue.Empty:
-            continue
-        out.append(ev)
-        if until(ev):
-            return out
-    raise AssertionError(f"no such event within {timeout} s: {[type(e).__name__ for e in out]}")
-
-
-@pytest.fixture
-def worker():
-    w = PackWorker(chunk_seconds=0.02, threads=1)
-    w.nice = 0
-    w.start(warmup=False)
-    yield w
-    assert w.shutdown(timeout=30.0)
-
-
 def test_a_headless_worker_posts_typed_events_and_decides_the_failure_kind(worker):
     """Generate, Step N, Pause and failing steps: every event is a typed dataclass, and a failed step's kind is
     the worker's (from the packer's own failure: a chain stretched over 200 periods, centres set to NaN)."""
@@ -402,13 +344,7 @@ def test_a_headless_worker_posts_typed_events_and_decides_the_failure_kind(worke
     assert stop.reason is StopReason.DONE and stop.step == 3 and stop.kind is RunKind.STEPS and stop.failure is None
     assert stop.max_steps == cfg.packing.max_steps
 
-    def stretch(pk):
-        s = pk.system
-        a, b = s.offsets[5], s.offsets[6]
-        s.x[a:b] = s.x[a] + (s.x[a:b] - s.x[a]) * (200.0 * float(np.max(s.box)) / np.linalg.norm(s.x[b - 1] - s.x[a]))
-        return "stretched"
-
-    worker.submit(Command.CALL, stretch, tag="t1")
+    worker.submit(Command.CALL, stretch_chain, tag="t1")  # fiber 5 over 200 window periods
     assert _events(worker, lambda e: isinstance(e, Done))[-1] == Done(tag="t1", result="stretched")
     worker.submit(Command.RUN)
     stop = _events(worker, lambda e: isinstance(e, RunStopped))[-1]
@@ -420,10 +356,7 @@ def test_a_headless_worker_posts_typed_events_and_decides_the_failure_kind(worke
     worker.submit(Command.RUN, 1)
     _events(worker, lambda e: isinstance(e, RunStopped))
 
-    def poison(pk):
-        pk.system.x[3] = np.nan
-
-    worker.submit(Command.CALL, poison, tag="t2")
+    worker.submit(Command.CALL, poison, tag="t2")  # ball 3 at NaN
     worker.submit(Command.RUN)
     stop = _events(worker, lambda e: isinstance(e, RunStopped))[-1]
     assert stop.reason is StopReason.NUMERICAL_ERROR and stop.failure is FailureKind.NONFINITE

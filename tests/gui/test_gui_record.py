@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from tests.gui.marks import gui_test
-
-WAIT = 60_000
+from tests.gui.window_helpers import WAIT, close_window, make_window
 
 
 # ------------------------------------------------------------------------------------------- the model
@@ -38,23 +37,10 @@ def test_model_keeps_the_recording_state_and_the_actions_follow():
 
 # ------------------------------------------------------------------------------------------- the window
 def _window(qtbot, monkeypatch):
-    from PySide6 import QtWidgets
-
-    from fiberstudio.gui.app import make_app, open_window, style_app
-
-    style_app(make_app())
-    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
-                        staticmethod(lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Discard))
-    w = open_window(size=(900, 640), preset_name="table1-beta1", generate=True)
-    qtbot.addWidget(w)
-    qtbot.waitExposed(w)
+    """A smaller window with its system generated, once the worker is ready and the scene is shown."""
+    w = make_window(qtbot, monkeypatch, size=(900, 640), generate=True)
     qtbot.waitUntil(lambda: w.worker.ready and w.view.scene is not None, timeout=WAIT)
     return w
-
-
-def _close(w) -> None:
-    w.shutdown()
-    w.close()
 
 
 @gui_test
@@ -88,7 +74,7 @@ def test_record_and_stop_write_the_live_view(qtbot, monkeypatch, tmp_path, suffi
         assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.3  # the fibers moved
         assert [p.name for p in tmp_path.iterdir()] == [movie.name]
     finally:
-        _close(w)
+        close_window(w)
 
 
 @gui_test
@@ -101,4 +87,4 @@ def test_record_to_an_unwritable_path_is_an_error_dialog(qtbot, monkeypatch, tmp
         assert not w.start_recording(tmp_path / "x.avi")
         assert "unsupported movie format" in w.model.last_error
     finally:
-        _close(w)
+        close_window(w)

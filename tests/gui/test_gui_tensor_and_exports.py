@@ -1,83 +1,27 @@
-"""Issue 21 in the desktop app (pytest-qt, xcb under Xvfb, the fixtures of tests/gui/test_gui.py): the
+"""Issue 21 in the desktop app (pytest-qt, xcb under Xvfb, the fixtures of tests/gui/conftest.py): the
 orientation tensor field of the parameter panel, the target against the achieved tensor after a packing, and the
 export menu's contacts CSV, contact-phase voxel image and Abaqus mesh."""
 
 from __future__ import annotations
 
 import csv
-import os
 
 import numpy as np
 import pytest
 
-from tests.gui.marks import GUI_MARKS, HAVE_DISPLAY
+from tests.gui.marks import GUI_MARKS
+from tests.gui.window_helpers import WAIT, child, generate, type_into
 
-pytestmark = GUI_MARKS
+pytestmark = GUI_MARKS  # the window fixture `win` and the xcb switch: tests/gui/conftest.py
 
-if HAVE_DISPLAY:
-    if os.environ.get("QT_QPA_PLATFORM", "").startswith("offscreen") and os.environ.get("DISPLAY"):
-        os.environ["QT_QPA_PLATFORM"] = "xcb"
-    try:
-        import fiberstudio.gui  # noqa: F401
-    except ImportError:
-        pass
-
-SIZE = (1280, 800)
-WAIT = 60_000
 PLANAR = [[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.0]]
 TILTED = [[0.25, 0.1, 0.0], [0.1, 0.25, 0.0], [0.0, 0.0, 0.5]]
 SMALL = {"fibers.count": 8, "window.size": [50, 50, 50]}
 
 
-@pytest.fixture
-def win(qtbot, monkeypatch):
-    from PySide6 import QtWidgets
-
-    from fiberstudio.gui.app import make_app, open_window, style_app
-
-    style_app(make_app())
-    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
-                        staticmethod(lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Discard))
-    w = open_window(size=SIZE, preset_name="table1-beta1", generate=False)
-    qtbot.addWidget(w)
-    qtbot.waitExposed(w)
-    qtbot.waitUntil(lambda: w.worker.ready, timeout=WAIT)
-    yield w
-    w.shutdown()
-    w.close()
-    assert not w.worker.alive
-
-
-def widget(w, name: str):
-    from PySide6 import QtCore
-
-    c = w.findChild(QtCore.QObject, name)
-    assert c is not None, name
-    return c
-
-
-def edit(w, key: str):
-    from PySide6 import QtWidgets
-
-    wid = widget(w, f"field_{key}")
-    return wid.lineEdit() if isinstance(wid, QtWidgets.QComboBox) and wid.isEditable() else wid
-
-
-def type_into(qtbot, w, key: str, text: str) -> None:
-    e = edit(w, key)
-    e.setFocus()
-    e.selectAll()
-    e.clear()
-    if text:
-        qtbot.keyClicks(e, text)
-
-
 def generate_and_pack(qtbot, w) -> None:
-    from PySide6 import QtCore
-
-    gen = w.view.gen
-    qtbot.mouseClick(widget(w, "generateButton"), QtCore.Qt.MouseButton.LeftButton)
-    qtbot.waitUntil(lambda: w.view.gen != gen and w.view.scene is not None, timeout=WAIT)
+    """Generate, then Run until the packing and its end step are done."""
+    generate(qtbot, w)
     w.act["run"].trigger()
     qtbot.waitUntil(lambda: w.model.end_done and not w.model.running, timeout=WAIT)
 
@@ -87,7 +31,7 @@ def test_the_tensor_field_greys_beta_and_axis_and_the_config_checks_it(win, qtbo
     from engine.errors import ConfigError
     from fiberstudio.gui.worker import cli_message
 
-    beta, axis = widget(win, "field_orientation.beta"), widget(win, "field_orientation.axis")
+    beta, axis = child(win, "field_orientation.beta"), child(win, "field_orientation.axis")
     assert beta.isEnabled() and axis.isEnabled()
     type_into(qtbot, win, "orientation.tensor", "[[0.5, 0, 0], [0, 0.5, 0], [0, 0, 0]]")
     assert win.panel.valid, win.panel.errors()
@@ -103,9 +47,9 @@ def test_the_tensor_field_greys_beta_and_axis_and_the_config_checks_it(win, qtbo
     type_into(qtbot, win, "orientation.tensor", str(bad))
     with pytest.raises(ConfigError) as e:
         check_key("orientation.tensor", bad)
-    err = widget(win, "error_orientation.tensor")
+    err = child(win, "error_orientation.tensor")
     assert err.isVisible() and err.text() == "error: " + cli_message(e.value)
-    assert not win.panel.valid and not widget(win, "generateButton").isEnabled()
+    assert not win.panel.valid and not child(win, "generateButton").isEnabled()
     type_into(qtbot, win, "orientation.tensor", "[[0.5, 0.2], [0.2, 0.5]]")
     assert not win.panel.valid and "orientation.tensor" in win.panel.errors()
 
@@ -123,8 +67,8 @@ def test_a_loaded_tensor_config_fills_the_field_and_packs_to_it(win, qtbot):
     cfg = preset("table1-beta1").with_values({**SMALL, "orientation.tensor": TILTED})
     win.panel.set_config(cfg)
     assert win.panel.valid and win.panel.config() == cfg
-    assert not widget(win, "field_orientation.beta").isEnabled()
-    shown = widget(win, "orientationTensors")
+    assert not child(win, "field_orientation.beta").isEnabled()
+    shown = child(win, "orientationTensors")
     assert not shown.isVisible()
     generate_and_pack(qtbot, win)
     assert win.worker.packer.config.orientation.tensor == TILTED

@@ -6,10 +6,11 @@ from __future__ import annotations
 import csv
 import json
 
-import numpy as np
 import pytest
 
 from fiberstudio.jobs.sweep import loads_sweep, run_sweep
+from tests.naive import smallest_gap as naive_smallest_gap
+from tests.systems import one_numba_thread
 
 PLANAR = [[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.0]]
 TILTED = [[0.2, 0.1, 0.0], [0.1, 0.3, 0.0], [0.0, 0.0, 0.5]]
@@ -37,15 +38,9 @@ contacts = true
 
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
-    import numba
-
     out = tmp_path_factory.mktemp("sweep")
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
+    with one_numba_thread():
         return run_sweep(loads_sweep(SWEEP), out, workers=0, quiet=True)
-    finally:
-        numba.set_num_threads(old)
 
 
 def test_each_realization_reports_its_gap_distance_and_tensor(swept):
@@ -63,12 +58,7 @@ def test_each_realization_reports_its_gap_distance_and_tensor(swept):
         assert rep["contacts"]["distance"] == dist
         # the gap is kept: checked here by brute force over every pair of non-related balls
         system, _, _ = load_state(rd / "state.npz")
-        d = system.x[:, None, :] - system.x[None, :, :]
-        d -= system.box * np.round(d / system.box)
-        surf = np.linalg.norm(d, axis=2) - system.r[:, None] - system.r[None, :]
-        i, j = np.triu_indices(system.n_balls, 1)
-        related = (system.fiber_id[i] == system.fiber_id[j]) & (j - i <= 5)
-        smallest = surf[i[~related], j[~related]].min()
+        smallest = naive_smallest_gap(system, related_path=5)
         assert smallest >= gap - 1e-9
         assert rep["final"]["smallest_gap"] == pytest.approx(smallest, abs=1e-9)
         # the realization's config holds the values (config.toml is what the folder was packed with)

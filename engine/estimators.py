@@ -232,6 +232,16 @@ def orientation_tensor(directions: np.ndarray, weights: np.ndarray | None = None
     return np.einsum("n,ni,nj->ij", w, d, d) / w.sum()
 
 
+def _chord_tensor(unit_chords: np.ndarray) -> np.ndarray:
+    return orientation_tensor(unit_chords[np.linalg.norm(unit_chords, axis=1) > 0])
+
+
+def chord_orientation_tensor(system: FiberSystem) -> np.ndarray:
+    """Orientation tensor of the fibers' unit chords (:func:`chords`), one-ball fibers left out: ``report.json``'s
+    ``orientation_tensor`` (:func:`estimate` with ``full=True``). NaN when no fiber has a chord."""
+    return _chord_tensor(chords(system))
+
+
 def segment_orientation_tensor(system: FiberSystem) -> np.ndarray:
     """Length-weighted orientation tensor of the segments."""
     d = np.diff(system.x, axis=0)
@@ -360,6 +370,6 @@ def estimate(system: FiberSystem, axis: tuple[float, float, float] = (0.0, 0.0, 
         mo, cnt = overlap_stats(system, softshell, related_path)
         out["max_overlap"] = mo
         out["overlap_pairs"] = cnt
-        out["orientation_tensor"] = orientation_tensor(ch[np.linalg.norm(ch, axis=1) > 0]).tolist()
+        out["orientation_tensor"] = _chord_tensor(ch).tolist()  # chord_orientation_tensor, on the chords above
         out["segment_orientation_tensor"] = segment_orientation_tensor(system).tolist()
     return out

@@ -35,7 +35,16 @@ from enum import StrEnum
 from typing import Any, ClassVar
 
 __all__ = ["Command", "CommandError", "Done", "FailureKind", "Finished", "Generated", "Loaded", "NewSystem",
-           "ParamsApplied", "Ready", "Reset", "RunKind", "RunStarted", "RunStopped", "StopReason", "WorkerEvent"]
+           "ParamsApplied", "Ready", "Reset", "RunKind", "RunStarted", "RunStopped", "StopReason", "WorkerEvent",
+           "cli_message"]
+
+
+def cli_message(e: BaseException) -> str:
+    """The one line ``fiberstudio`` prints for a ConfigError / StateError, without the ``error: `` prefix.
+
+    That is the error's own text (``key: reason (got value)``, ``path: reason``: `engine.errors`) on one line.
+    """
+    return str(e).replace("\n", " ")
 
 
 class Command(StrEnum):
@@ -213,8 +222,6 @@ class CommandError(WorkerEvent):
     command: Command | None = None  #: None: no command (an internal error)
     tag: str | None = None  #: the :attr:`Command.CALL` tag
     key: str = ""  #: ``ConfigError.key`` when the error names one
-    trace: str = ""
-    error: BaseException | None = None
 
     @property
     def is_param_error(self) -> bool:

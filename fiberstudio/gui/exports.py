@@ -8,10 +8,10 @@ function of the packer run by ``Command.CALL`` on the packing thread, with the C
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from engine.errors import ConfigError
+from fiberstudio.outputs import check_target
 
 __all__ = ["EXPORTS", "export_job"]
 
@@ -54,24 +54,23 @@ def export_job(kind: str, path: str, mode: str, runner: Callable[[], Any]) -> Ca
         from fiberstudio.jobs import export as ex
 
         if kind == "state":
-            parent = Path(path).parent
-            if not parent.is_dir():
-                raise ConfigError(path, path, f"cannot write: directory {str(parent)!r} does not exist")
+            check_target(path)  # the folder exists, the path is no folder: the check of every other job
             try:
-                runner().save(path)  # the state and the schedule's position (a resumable state)
+                runner().save(path)  # the state and the schedule's position (a resumable state), written atomically
             except OSError as e:
-                raise ConfigError(path, path, f"cannot write ({e.strerror or e})") from None
+                raise ConfigError(path, None, f"cannot write ({e.strerror or e})") from None
         elif kind == "vtp":
             ex.export_vtp(pk.system, path, mode=mode)
         elif kind in ("stl", "ply"):
             ex.export_tubes(pk.system, path, kind, wrapped=mode == "wrapped")
         elif kind in ("tiff", "vti", "tiff_contacts"):
-            ex.export_voxels(pk.system, path, kind.split("_")[0], voxel_size=_voxel_size(pk),
+            ex.export_voxels(pk.system, path, kind.split("_")[0], voxel_size=pk.config.estimators.voxel_size or None,
                              contacts=kind == "tiff_contacts", config=pk.config)
         elif kind == "abaqus":  # the CLI's export --abaqus --fiber-sets on the estimator's grid
             from fiberstudio.fe import export_abaqus
 
-            export_abaqus(pk.system, path, voxel_size=_voxel_size(pk), fiber_sets=True, config=pk.config)
+            export_abaqus(pk.system, path, voxel_size=pk.config.estimators.voxel_size or None, fiber_sets=True,
+                          config=pk.config)
         elif kind == "contacts":
             from fiberstudio.jobs.pack import write_contacts
 
@@ -90,10 +89,3 @@ def export_job(kind: str, path: str, mode: str, runner: Callable[[], Any]) -> Ca
         return path
 
     return job
-
-
-def _voxel_size(pk: Any) -> float:
-    """The voxel exports' grid: ``estimators.voxel_size``, or the estimator's default (smallest radius / 5)."""
-    from engine.estimators import default_voxel_size
-
-    return float(pk.config.estimators.voxel_size or 0.0) or float(default_voxel_size(pk.system))

@@ -18,8 +18,8 @@ from PySide6 import QtWidgets
 from engine.config import load_toml, save_toml
 from engine.errors import ConfigError
 from engine.presets import PRESETS, preset
+from fiberstudio.gui.events import cli_message
 from fiberstudio.gui.exports import EXPORTS, export_job
-from fiberstudio.gui.worker import cli_message
 
 if TYPE_CHECKING:
     from fiberstudio.gui.window import MainWindow

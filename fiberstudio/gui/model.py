@@ -183,6 +183,18 @@ class OrientationTensors:
         """The largest entry of ``|achieved - target|``."""
         return max(abs(a - t) for ra, rt in zip(self.achieved, self.target) for a, t in zip(ra, rt))
 
+    def html(self) -> str:
+        """The panel's display: two 3 x 3 tables side by side, then the largest difference of an entry."""
+
+        def cells(r: tuple[float, ...]) -> str:
+            return "".join(f"<td align='right'>{v:.3f}</td>" for v in r)
+
+        head = "<tr><th colspan='3'>target</th><th></th><th colspan='3'>achieved</th></tr>"
+        body = "".join(f"<tr>{cells(rt)}<td>&nbsp;&nbsp;</td>{cells(ra)}</tr>" for rt, ra in zip(self.target,
+                                                                                               self.achieved))
+        return (f"<table cellspacing='2'>{head}{body}</table>"
+                f"max |achieved - target| {self.difference:.3f} (the fibers' chords, after the packing)")
+
 
 def _rows(t: Any) -> tuple[tuple[float, ...], ...]:
     rows = tuple(tuple(float(v) for v in r) for r in t)
@@ -193,17 +205,8 @@ def _rows(t: Any) -> tuple[tuple[float, ...], ...]:
 
 def orientation_text(target: Any, achieved: Any) -> str:
     """The panel's display of the target against the achieved orientation tensor (HTML: two 3 x 3 tables side by
-    side, then the largest difference of an entry)."""
-    t, a = _rows(target), _rows(achieved)
-    diff = OrientationTensors(t, a).difference
-
-    def cells(r: tuple[float, ...]) -> str:
-        return "".join(f"<td align='right'>{v:.3f}</td>" for v in r)
-
-    head = "<tr><th colspan='3'>target</th><th></th><th colspan='3'>achieved</th></tr>"
-    body = "".join(f"<tr>{cells(rt)}<td>&nbsp;&nbsp;</td>{cells(ra)}</tr>" for rt, ra in zip(t, a))
-    return (f"<table cellspacing='2'>{head}{body}</table>"
-            f"max |achieved - target| {diff:.3f} (the fibers' chords, after the packing)")
+    side, then the largest difference of an entry: :meth:`OrientationTensors.html`)."""
+    return OrientationTensors(_rows(target), _rows(achieved)).html()
 
 
 @functools.lru_cache(maxsize=1)
@@ -258,7 +261,7 @@ class AppModel:
     def state_dirty(self) -> bool:
         """The shown packing state differs from the last one saved, opened or generated (step 0)."""
         snap = self.snap
-        return snap is not None and self.has_system and _key(snap) != self.clean
+        return snap is not None and self.has_system and snap.key != self.clean
 
     @property
     def title(self) -> str:
@@ -287,9 +290,7 @@ class AppModel:
             self.rate = snap.steps_per_second
 
     def status_bar(self, snap: Any, fps: float) -> StatusTexts:
-        """The status bar for ``snap`` (which becomes the status word shown)."""
-        if snap.running and snap.steps_per_second > 0:
-            self.rate = snap.steps_per_second
+        """The status bar for ``snap`` (which becomes the status word shown; the rate is :meth:`note_rate`'s)."""
         texts = status_texts(snap, self.rate, fps)
         self.status = texts.text["state"]
         return texts
@@ -297,7 +298,7 @@ class AppModel:
     def mark_clean(self) -> None:
         """The snapshot on screen was saved."""
         if self.snap is not None:
-            self.clean = _key(self.snap)
+            self.clean = self.snap.key
 
     def request_run(self) -> None:
         """Run was asked for: running until the worker says otherwise."""
@@ -466,7 +467,7 @@ class AppModel:
         out = self._finished_message(ev)
         if ev.orientation_target is not None and ev.orientation_final is not None:
             self.orientation = OrientationTensors(_rows(ev.orientation_target), _rows(ev.orientation_final))
-            out.append(ShowOrientation(orientation_text(self.orientation.target, self.orientation.achieved)))
+            out.append(ShowOrientation(self.orientation.html()))
         return out
 
     def _finished_message(self, ev: Finished) -> list[Effect]:
@@ -499,7 +500,3 @@ _HANDLERS: dict[type, Callable[[AppModel, Any], list[Effect]]] = {
     RunStopped: AppModel._on_run_stopped, Finished: AppModel._on_finished,
     ParamsApplied: AppModel._on_params_applied, Done: AppModel._on_done, CommandError: AppModel._on_error,
 }
-
-
-def _key(snap: Any) -> tuple:
-    return (snap.gen, snap.step, snap.end_step_done)

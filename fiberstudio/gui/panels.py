@@ -68,7 +68,6 @@ class StatusPanel:
 
     def __init__(self, bar: QtWidgets.QStatusBar) -> None:
         bar.setObjectName("statusBar")
-        self.bar = bar
         self.labels: dict[str, QtWidgets.QLabel] = {}
         for key in STATUS_KEYS:
             lab = QtWidgets.QLabel("–")
@@ -86,9 +85,6 @@ class StatusPanel:
         for key, tip in texts.tips.items():
             self.labels[key].setToolTip(tip)
         self.labels["state"].setStyleSheet(f"padding: 0 6px; font-weight: bold; color: {texts.state_color};")
-
-    def message(self, text: str, ms: int) -> None:
-        self.bar.showMessage(text, ms)
 
 
 def error_dialog(parent: QtWidgets.QWidget, title: str, text: str,

@@ -27,8 +27,8 @@ from PySide6 import QtCore, QtWidgets
 
 from engine.config import DIST_PARAMS, GROUPS, SCHEMA, Config, Field, check_key, mean_of, parse_value
 from engine.errors import ConfigError
+from fiberstudio.gui.events import cli_message
 from fiberstudio.gui.model import inactive_keys
-from fiberstudio.gui.worker import cli_message
 
 __all__ = ["ParamPanel", "format_value", "parse_text"]
 

@@ -21,6 +21,7 @@ import numpy as np
 from PySide6 import QtWidgets
 
 from engine.errors import ConfigError
+from fiberstudio.gui.events import cli_message
 from fiberstudio.movie import MovieWriter
 
 if TYPE_CHECKING:
@@ -33,10 +34,6 @@ RECORD_FPS = 20.0
 _FILTER = "Movie (*.mp4 *.gif)"
 #: frames waiting for the encoder at most; a GUI frame waits for room beyond that
 QUEUE_FRAMES = 8
-
-
-def _message(e: ConfigError) -> str:
-    return f"{e.key}: {e.reason}" + (f" ({e.value})" if e.value is not None else "")
 
 
 class BackgroundWriter:
@@ -119,7 +116,7 @@ class Recorder:
         try:
             writer = MovieWriter(path, fps=fps, key="record")
         except ConfigError as e:
-            w.show_error("Cannot record", _message(e))
+            w.show_error("Cannot record", cli_message(e))
             return False
         self.writer = BackgroundWriter(writer)
         self._last = None
@@ -144,7 +141,7 @@ class Recorder:
             wr.abort()
             self.writer = None
             self.win.model.recording_stopped()
-            self.win.show_error("Recording stopped", _message(e))
+            self.win.show_error("Recording stopped", cli_message(e))
             self.win.refresh_actions()
             return
         self.win.model.frame_recorded()
@@ -159,7 +156,7 @@ class Recorder:
         try:
             path = wr.close()
         except ConfigError as e:
-            w.show_error("Recording not written", _message(e))
+            w.show_error("Recording not written", cli_message(e))
             path = None
         else:
             w.show_message(f"wrote {path} ({n} frames)")

@@ -5,13 +5,14 @@ draws the glyphs (`fiberstudio.glyphs.ForceGlyphs`) over the 3D view:
 
 * the View menu's checkable actions ``action_force_<kind>`` (repulsion, spring, angle, orientation, net) and
   ``action_overlaps``, also as buttons in the dock; while any is on, the worker computes the forces of the
-  current step with every snapshot (``PackWorker.want_forces``) and they are drawn live, in place;
-* ``fiberSpin``: the fiber whose balls get arrows (``all``: every ball, up to ``glyphs.ALL_BALLS_LIMIT``);
+  current step with every snapshot (``PackWorker.want_forces``; a run then publishes at most one a frame,
+  ``worker.FORCES_SECONDS``) and they are drawn live, in place;
+* ``fiberSpin``: the fiber whose balls get arrows (``all``: every ball, up to ``stepforces.ALL_BALLS_LIMIT``);
 * ``historySlider`` and ``historyLabel``: the recorded centres of a small run (`stepview.PositionHistory`); a
   frame shown gets the forces its next step applied, computed on the worker; Run or Step go live again;
 * ``captionLabel``: the caption of the lesson preset loaded (``lesson-*``).
 
-Live while stepping up to ``glyphs.ALL_BALLS_LIMIT`` balls (the forces cost about 10 us a ball, on the worker); a
+Live while stepping up to ``stepforces.ALL_BALLS_LIMIT`` balls (the forces cost about 10 us a ball, on the worker); a
 larger system gets them with the snapshot of each pause or Step. The Step action (F6) does exactly one Jacobi step;
 the arrows then show the forces of the next one, so that each Step moves the balls along the arrows (``net``) drawn
 before it.
@@ -259,10 +260,10 @@ class StepDock:
 def frame_forces(packer: Any, frame: Any) -> Any:
     """The forces the step after a recorded frame applied (its centres and radii, its step's parameters): run on
     the worker thread."""
-    from engine.stepforces import step_forces
-    from engine.system import FiberSystem
+    from dataclasses import replace
 
-    s = packer.system
-    system = FiberSystem(frame.x, frame.r, s.mu, s.offsets, s.box, s.mu0, s.d_orig, s.a_orig)
+    from engine.stepforces import step_forces
+
+    system = replace(packer.system, x=frame.x, r=frame.r)  # every other field the packer's (__post_init__ again)
     cfg = packer.config.with_values({f"packing.{k}": v for k, v in frame.params.items()})
     return step_forces(system, cfg)

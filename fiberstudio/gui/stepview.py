@@ -1,7 +1,7 @@
 """The step-by-step mode's state, without Qt: which forces are drawn, on which fiber, and the replayed history.
 
 * :class:`GlyphChoice` - the force kinds shown as arrows (`fiberstudio.glyphs`), the overlapping pairs as links,
-  and the fiber they are drawn on (``None``: all balls, allowed up to ``glyphs.ALL_BALLS_LIMIT``);
+  and the fiber they are drawn on (``None``: all balls, allowed up to ``engine.stepforces.ALL_BALLS_LIMIT``);
 * :class:`PositionHistory` - the centres after every step of a small run (recorded only up to
   :data:`HISTORY_BALL_LIMIT` balls and :data:`HISTORY_MAX_FRAMES` frames), with the packing parameters each
   step ran with, so a replayed frame's forces are those its next step applied. The worker records it (an observer
@@ -19,11 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from engine.errors import ConfigError
+from engine.stepforces import ALL_BALLS_LIMIT, GLYPH_KINDS
+
 __all__ = ["HISTORY_BALL_LIMIT", "HISTORY_MAX_FRAMES", "Frame", "GlyphChoice", "HistoryRecorder", "PositionHistory",
            "StepView", "history_note"]
 
-#: positions are recorded per step only for systems of at most this many balls (24 bytes a ball a step)
-HISTORY_BALL_LIMIT = 5000
+#: positions are recorded per step only for systems of at most this many balls (24 bytes a ball a step, plus 8 for
+#: the radii of a step that changed them: frames with equal radii share one array); that of the live forces
+HISTORY_BALL_LIMIT = ALL_BALLS_LIMIT
 #: and at most this many frames (the first ones are kept: a lesson is watched from its start)
 HISTORY_MAX_FRAMES = 2000
 
@@ -51,9 +55,8 @@ class GlyphChoice:
         return bool(self.kinds) or self.overlaps
 
     def with_kind(self, kind: str, on: bool) -> GlyphChoice:
-        from fiberstudio.glyphs import GLYPH_KINDS, check_kinds
-
-        check_kinds((kind,))
+        if kind not in GLYPH_KINDS:  # the words of fiberstudio.glyphs.check_kinds (which imports VTK)
+            raise ConfigError("forces", kind, "unknown force kind; one of " + ", ".join(GLYPH_KINDS) + " or all")
         kinds = set(self.kinds) | {kind} if on else set(self.kinds) - {kind}
         return GlyphChoice(tuple(k for k in GLYPH_KINDS if k in kinds), self.overlaps, self.fiber)
 
@@ -97,7 +100,9 @@ class PositionHistory:
                 self._frames[-1] = replace(last, params=dict(params))
             if len(self._frames) >= HISTORY_MAX_FRAMES or (last is not None and last.step >= step):
                 return False
-            self._frames.append(Frame(int(step), np.array(x, copy=True), np.array(r, copy=True), dict(params)))
+            # the radii change only at a walk restart or the end step: frames with equal radii share one array
+            rr = last.r if last is not None and np.array_equal(r, last.r) else np.array(r, copy=True)
+            self._frames.append(Frame(int(step), np.array(x, copy=True), rr, dict(params)))
         return True
 
     def __len__(self) -> int:
@@ -156,7 +161,7 @@ class StepView:
         self.frame = None
         self.n_frames = 0
         if self.choice.fiber is not None and self.choice.fiber >= n_fibers:
-            self.choice = self.choice.with_fiber(None if n_balls <= _all_limit() else 0)
+            self.choice = self.choice.with_fiber(None if n_balls <= ALL_BALLS_LIMIT else 0)
         self.note = history_note(n_balls)
 
     def frames_recorded(self, n: int) -> None:
@@ -176,10 +181,4 @@ class StepView:
 
     def fiber_allowed(self, fiber: int | None, n_balls: int) -> bool:
         """Arrows on every ball only for small systems."""
-        return fiber is not None or n_balls <= _all_limit()
-
-
-def _all_limit() -> int:
-    from fiberstudio.glyphs import ALL_BALLS_LIMIT
-
-    return ALL_BALLS_LIMIT
+        return fiber is not None or n_balls <= ALL_BALLS_LIMIT

@@ -28,10 +28,9 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from fiberstudio.gui import effects as fx
 from fiberstudio.gui.actions import ActionBar
 from fiberstudio.gui.events import Command, WorkerEvent
-from fiberstudio.gui.exports import EXPORTS
 from fiberstudio.gui.files import FileActions
 from fiberstudio.gui.gallerydialog import GalleryRunner
-from fiberstudio.gui.model import STATUS_COLORS, AppModel, display_status, live_keys
+from fiberstudio.gui.model import AppModel, live_keys
 from fiberstudio.gui.pacing import FrameClock, RunSettings
 from fiberstudio.gui.panels import StatusPanel, central_splitter, error_dialog, grab_with_view, param_dock
 from fiberstudio.gui.params import ParamPanel
@@ -41,7 +40,7 @@ from fiberstudio.gui.stepdock import StepDock
 from fiberstudio.gui.view import FiberView
 from fiberstudio.gui.worker import PackWorker
 
-__all__ = ["EXPORTS", "STATUS_COLORS", "MainWindow", "display_status"]
+__all__ = ["MainWindow"]
 
 # The GUI timer polls the worker's events and snapshots. Qt restarts an overdue repeating timer a whole
 # interval after the late callback, so a 40 ms timer with 45 ms frames gives one frame every 85 ms (12 per
@@ -77,9 +76,6 @@ class MainWindow(QtWidgets.QMainWindow):
     """The app window. ``MainWindow(warmup=True)``; call :meth:`shutdown` (or close it) when done."""
 
     source = _model_field("source", "Where the parameters came from (title and tool bar).")
-    config_path = _model_field("config_path", "The configuration file opened or saved last.")
-    state_path = _model_field("state_path", "The state file opened or saved last.")
-    config_dirty = _model_field("config_dirty", "The parameters changed since opened or saved.")
     last_error = _model_field("last_error", "The text of the last error dialog.")
     _snap = _model_field("snap", "The snapshot on screen.")
     _running = _model_field("running", "A run goes on (or was asked for).")
@@ -173,8 +169,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self.setWindowTitle(self.model.title)
         self.source_label.setText(self.model.source)
         self.step_dock.refresh()
-
-    _status_msg, _update_title = show_message, refresh_title  # their old names
 
     def _update_actions(self) -> None:
         self.action_bar.set_enabled(self.model.actions(self.worker.ready, self.panel.valid))

@@ -12,7 +12,8 @@ threads at once. The GUI talks to it through
   (:meth:`PackWorker.shutdown` also waits for it);
 * :meth:`PackWorker.latest` - the newest :class:`Snapshot` (a copy of the centres, radii, per-ball overlap
   and force, the last step record, ...), replaced every ``chunk_seconds`` of stepping (or after every step
-  if steps are slower); the GUI copies it into the scene at its own frame rate;
+  if steps are slower; at most every :data:`FORCES_SECONDS` while it carries the step's forces for the GUI);
+  the GUI copies it into the scene at its own frame rate;
 * :attr:`PackWorker.events` - a queue of typed, frozen events (`fiberstudio.gui.events`: ``Ready``,
   ``Generated``, ``RunStarted``, ``RunStopped``, ``Finished``, ``Done``, ``CommandError``, ...) that the GUI
   drains on a timer. Why a step failed is a ``FailureKind``, read once here from the engine's words
@@ -30,7 +31,6 @@ import queue
 import sys
 import threading
 import time
-import traceback
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from engine.stepforces import ALL_BALLS_LIMIT
 from fiberstudio.gui.events import (
     Command,
     CommandError,
@@ -55,11 +56,16 @@ from fiberstudio.gui.events import (
     RunStopped,
     StopReason,
     WorkerEvent,
+    cli_message,
 )
 
-__all__ = ["Command", "Event", "PackWorker", "Snapshot", "classify_failure"]
+__all__ = ["PackWorker", "Snapshot", "classify_failure", "cli_message"]
 
 NICE = 10  # extra niceness of the worker thread (Linux)
+#: while the GUI draws the step's forces live, a running packing publishes a snapshot (each with its forces) at
+#: most this often: the GUI shows a frame at most every 0.035 s (``window.MIN_FRAME_SECONDS``). The gap is also
+#: at least the last forces' cost, so that the stepping keeps at least half of the worker's time
+FORCES_SECONDS = 0.035
 
 
 @dataclass
@@ -94,9 +100,11 @@ class Snapshot:
     schedule: str = ""  # the schedule's name
     forces: Any = None  # the current step's forces (engine.stepforces.StepForceField) while the GUI draws them
 
-
-#: the base class of the worker's events (`fiberstudio.gui.events`), under its old name
-Event = WorkerEvent
+    @property
+    def key(self) -> tuple[int, int, bool]:
+        """(gen, step, end step done): the state shown, compared with `fiberstudio.gui.events.NewSystem.key`'s
+        and a saved one's for unsaved work."""
+        return (self.gen, self.step, self.end_step_done)
 
 
 @dataclass(frozen=True)
@@ -178,6 +186,8 @@ class PackWorker:
         self.want_forces = False  # set by the GUI while it draws the step's forces (fiberstudio.gui.stepdock)
         self.history: Any = None  # the recorded centres of a small run (fiberstudio.gui.stepview.PositionHistory)
         self._force: np.ndarray | None = None
+        self._forces_at = -math.inf  # perf_counter when the last forces were computed, and what they cost
+        self._forces_cost = 0.0
         self._generated = None  # (FiberSystem copy, Config) of the last random walk, for Reset
         self._target: int | None = None  # step count to run to while running; None when idle
         self._run_kind = RunKind.NONE
@@ -302,8 +312,7 @@ class PackWorker:
         except Exception as e:  # an error never kills the thread; the GUI shows it and goes on
             kw = req.kwargs
             self._post(CommandError(title=kw.get("title") or _titles.get(req.command, "Error"), message=_message(e),
-                                    command=req.command, tag=kw.get("tag"), key=str(getattr(e, "key", "") or ""),
-                                    trace=traceback.format_exc(), error=e))
+                                    command=req.command, tag=kw.get("tag"), key=str(getattr(e, "key", "") or "")))
             if req.command is Command.RUN:
                 self._stop_run(StopReason.ERROR)
 
@@ -518,7 +527,8 @@ class PackWorker:
             self._rate.append((time.perf_counter(), pk.step_count))
         if status.final:
             self._target = None  # the snapshot below is of a run that ended
-        self._publish(overlap_now=pk.end_step_done)
+        if self._target is None or not self._forces_wait():  # a stop below publishes again (with forces)
+            self._publish(overlap_now=pk.end_step_done)
         if status == "numerical_error":
             self._stop_run(StopReason.NUMERICAL_ERROR)
         elif status.final:  # the schedule ended: converged, not_converged, overlap_too_large, random_walk
@@ -599,10 +609,19 @@ class PackWorker:
             self._snap = snap
 
 
+    def _forces_wait(self) -> bool:
+        """While a run goes on with live forces: True until the next snapshot is due (:data:`FORCES_SECONDS`).
+
+        The chunks in between step on without a snapshot, so the forces are computed at most once per frame the
+        GUI can show, not after every chunk; every snapshot that goes out has them, and a stop publishes at once.
+        """
+        pk = self.packer
+        if not self.want_forces or pk is None or not 0 < pk.system.n_balls <= ALL_BALLS_LIMIT:
+            return False
+        return time.perf_counter() - self._forces_at < max(FORCES_SECONDS, self._forces_cost)
+
     def _step_forces(self) -> Any:
         """The forces of the current step by kind (`engine.stepforces`), while the GUI draws them, else None."""
-        from fiberstudio.glyphs import ALL_BALLS_LIMIT
-
         pk = self.packer
         if not self.want_forces or pk is None or pk.system.n_balls == 0:
             return None
@@ -610,7 +629,11 @@ class PackWorker:
             return None  # about 10 us a ball: a large system gets its forces when the run stops, not every frame
         from engine.stepforces import step_forces
 
-        return step_forces(pk)
+        t0 = time.perf_counter()
+        field = step_forces(pk)
+        self._forces_at = time.perf_counter()
+        self._forces_cost = self._forces_at - t0
+        return field
 
 
 class _StepWatch:
@@ -652,29 +675,15 @@ def _message(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}" if not isinstance(e, (RuntimeError, SpreadError)) else str(e)
 
 
-def cli_message(e: BaseException) -> str:
-    """Exactly what ``fiberstudio`` prints for a ConfigError / StateError, without the ``error: `` prefix."""
-    key = getattr(e, "key", "input")
-    reason = getattr(e, "reason", str(e))
-    value = getattr(e, "value", None)
-    extra = f" (got {value!r})" if value is not None else ""
-    return f"{key}: {reason}{extra}".replace("\n", " ")
-
-
 def _orientation_tensors(pk: Any) -> dict[str, tuple | None]:
-    """``Finished``'s orientation tensors: the requested one and the fibers' chords' (``report.json``'s)."""
-    from engine.estimators import orientation_tensor
+    """``Finished``'s orientation tensors: the requested one and the fibers' chords'
+    (`engine.estimators.chord_orientation_tensor`, ``report.json``'s ``orientation_tensor``)."""
+    from engine.estimators import chord_orientation_tensor
     from engine.report import requested_tensor
 
-    s = pk.system
-    if s.n_fibers == 0:
+    final = chord_orientation_tensor(pk.system)
+    if pk.system.n_fibers == 0 or not np.isfinite(final).all():  # no fibers, or no fiber with a chord
         return {"orientation_target": None, "orientation_final": None}
-    ch = s.x[s.offsets[1:] - 1] - s.x[s.offsets[:-1]]
-    n = np.linalg.norm(ch, axis=1)
-    ok = n > 0
-    if not ok.any():
-        return {"orientation_target": None, "orientation_final": None}
-    final = orientation_tensor(ch[ok] / n[ok, None])
     target = requested_tensor(pk.config)
     return {"orientation_target": tuple(tuple(float(v) for v in r) for r in target),
             "orientation_final": tuple(tuple(float(v) for v in r) for r in final)}

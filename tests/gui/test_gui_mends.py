@@ -4,7 +4,6 @@ state export's target check, one error line, the shared constants and the histor
 from __future__ import annotations
 
 import math
-import queue
 import time
 from types import SimpleNamespace
 
@@ -16,18 +15,12 @@ from engine.errors import ConfigError, StateError
 from engine.system import FiberSystem
 from fiberstudio.gui.events import Command, Generated, RunStopped, cli_message
 from fiberstudio.gui.worker import FORCES_SECONDS, PackWorker, Snapshot
+from tests.gui.headless import wait_events
 
 
-def _wait(w: PackWorker, kind: type, timeout: float = 120.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        try:
-            ev = w.events.get(timeout=0.1)
-        except queue.Empty:
-            continue
-        if isinstance(ev, kind):
-            return ev
-    raise AssertionError(f"no {kind.__name__} within {timeout} s")
+def _wait(w: PackWorker, kind: type):
+    """The worker's first event of ``kind`` (``tests.gui.headless.wait_events``)."""
+    return wait_events(w, lambda ev: isinstance(ev, kind))[-1]
 
 
 # ------------------------------------------------------------------------------------- live forces (item 1)

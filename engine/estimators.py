@@ -2,8 +2,8 @@
 
 `estimate` is recorded every ``estimators.every`` packing steps, so its parts are kept cheap: one numba pass
 over the balls gives every per-fiber quantity (polyline lengths, chords, the sums of the kappa estimators),
-`estimate` computes each of them once, the beta likelihood (evaluated in place, without temporaries) is
-maximised by SciPy's bounded Brent search, and the voxel volume fraction counts covered voxels
+`estimate` computes each of them once, the beta likelihood is maximised by a Newton iteration on its
+derivative in numba (no SciPy import at start-up), and the voxel volume fraction counts covered voxels
 without an image (`engine.voxel.covered_voxels`). The results are the values of the plain NumPy
 formulas documented on each function.
 """
@@ -14,7 +14,6 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.optimize import minimize_scalar
 
 from engine.cellgrid import find_overlaps
 from engine.system import FiberSystem
@@ -186,41 +185,89 @@ def beta_loglik(beta: float, u: np.ndarray) -> float:
     return len(u) * math.log(beta) - 1.5 * float(np.sum(np.log1p((beta * beta - 1.0) * u * u)))
 
 
+@njit(nogil=True, cache=True)
+def _beta_score(t: float, u2: np.ndarray, w2: np.ndarray) -> tuple[float, float]:
+    """The derivative of the beta log-likelihood in ``t = log beta`` and its own derivative.
+
+    ``d/dt [m t - 3/2 sum log(1 + (e^2t - 1) u^2)] = m - 3 sum f_i`` with
+    ``f_i = e^2t u_i^2 / (w_i^2 + e^2t u_i^2)`` in [0, 1] (``w_i^2 = 1 - u_i^2``, the squared sine, passed
+    apart so that directions within 1e-6 of the axis keep their digits), increasing in t
+    (``df_i/dt = 2 f_i (1 - f_i)``): the score falls monotonically and the likelihood has one maximum. Each
+    ``f_i`` is formed so that neither exponential can overflow.
+    """
+    m = u2.shape[0]
+    s = 0.0
+    ds = 0.0
+    if t >= 0.0:
+        e = math.exp(-2.0 * t)
+        for i in range(m):
+            q = u2[i]
+            f = q / (q + w2[i] * e)
+            s += f
+            ds += f * (1.0 - f)
+    else:
+        g = math.exp(2.0 * t)
+        for i in range(m):
+            q = g * u2[i]
+            f = q / (w2[i] + q)
+            s += f
+            ds += f * (1.0 - f)
+    return m - 3.0 * s, -6.0 * ds
+
+
+@njit(nogil=True, cache=True)
+def _beta_log_root(u2: np.ndarray, w2: np.ndarray, bound: float) -> float:
+    """``log beta_hat``: the root of :func:`_beta_score` in ``[-bound, bound]`` by Newton's method kept inside a
+    shrinking bracket (bisection where a Newton step leaves it); an end of the range where the score has one
+    sign throughout."""
+    lo, hi = -bound, bound
+    s_lo = _beta_score(lo, u2, w2)[0]
+    if s_lo <= 0.0:
+        return lo
+    s_hi = _beta_score(hi, u2, w2)[0]
+    if s_hi >= 0.0:
+        return hi
+    t = 0.0
+    for _ in range(200):
+        s, ds = _beta_score(t, u2, w2)
+        if s == 0.0:
+            return t
+        if s > 0.0:
+            lo = t
+        else:
+            hi = t
+        if hi - lo <= 4e-16 * max(1.0, abs(t)):
+            break
+        nt = t - s / ds if ds < 0.0 else 0.5 * (lo + hi)
+        if not (lo < nt < hi):
+            nt = 0.5 * (lo + hi)
+        if nt == t:
+            break
+        t = nt
+    return t
+
+
 def beta_mle(directions: np.ndarray, axis: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> float:
     """Maximum-likelihood beta of axial directions with the known axis (SPEC 4).
 
-    Maximises ``n log beta - 3/2 sum log(1 + (beta^2 - 1) u^2)`` over
-    ``log beta`` in [-12, 12] by SciPy's bounded Brent search (``xatol`` 1e-10);
-    an optimum near an end of that range is searched again over
-    ``[-BETA_LOG_BOUND, BETA_LOG_BOUND]`` (the config allows beta in [1e-6, 1e6]).
-    Directions all exactly on the axis (or all perpendicular to it) have no finite
-    maximum: the result is then ``exp(-+BETA_LOG_BOUND)``.
+    Maximises ``n log beta - 3/2 sum log(1 + (beta^2 - 1) u^2)`` over ``log beta`` in
+    ``[-BETA_LOG_BOUND, BETA_LOG_BOUND]`` (the config allows beta in [1e-6, 1e6]): the likelihood has one
+    maximum, where its derivative (falling monotonically) is zero, found to the last bits by a safeguarded
+    Newton iteration in numba (:func:`_beta_log_root`; no SciPy import, tens of microseconds for Table I's
+    chords). Directions all exactly on the axis (or all perpendicular to it) have no finite maximum: the
+    result is then ``exp(-+BETA_LOG_BOUND)``. For directions sharing one ``u^2`` the maximum is
+    ``sqrt((1 - u^2) / (2 u^2))``.
     """
     d = np.asarray(directions, dtype=np.float64)
     n = np.linalg.norm(d, axis=1)
     d = d[n > 0] / n[n > 0, None]
     if d.shape[0] == 0:
         return math.nan
-    u = d @ np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    u = d @ a
     u2 = np.clip(u * u, 0.0, 1.0)
-    m = len(u2)
-    buf = np.empty(m)
-    logs = np.empty(m)
-    multiply, log1p, add = np.multiply, np.log1p, np.add.reduce
-
-    def neg(t: float) -> float:  # -(m t - 3/2 sum log1p((e^2t - 1) u2)), as np.sum(np.log1p(...)) but in place
-        multiply(u2, math.exp(2.0 * t) - 1.0, buf)
-        log1p(buf, logs)
-        return -(m * t - 1.5 * float(add(logs)))
-
-    # u = 1 at log beta -> -inf is log1p(-1) = -inf, a likelihood of +inf to minimise away: no warning for it
-    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        res = minimize_scalar(neg, bounds=(-12.0, 12.0), method="bounded", options={"xatol": 1e-10})
-        if abs(res.x) > 11.5:
-            # at the edge (beta beyond 1e5 or below 1e-5, which the config allows): search a wider range
-            res = minimize_scalar(neg, bounds=(-BETA_LOG_BOUND, BETA_LOG_BOUND), method="bounded",
-                                  options={"xatol": 1e-10})
-    return float(math.exp(res.x))
+    w2 = np.clip(np.einsum("ij,ij->i", c := np.cross(d, a), c), 0.0, 1.0)  # sin^2 to its own digits
+    return float(math.exp(_beta_log_root(u2, w2, BETA_LOG_BOUND)))
 
 
 def orientation_tensor(directions: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:

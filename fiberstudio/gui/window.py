@@ -64,7 +64,7 @@ STATUS_SECONDS = 0.25  # and the status bar
 DEFAULT_SIZE = (1280, 800)
 # imported on the GUI thread before the worker starts (see MainWindow.__init__)
 _WORKER_MODULES = ("engine.packer", "engine.randomwalk", "engine.estimators", "engine.report", "fiberstudio.scene",
-                   "fiberstudio.tubes", "fiberstudio.warmup", "scipy.optimize", "scipy.spatial")
+                   "fiberstudio.tubes", "fiberstudio.warmup", "scipy.spatial")
 
 
 def _model_field(name: str, doc: str) -> property:

@@ -291,20 +291,63 @@ def test_fiber_geometry_equals_numpy_formulas():
             got[1] == k2 or (math.isnan(got[1]) and math.isnan(k2)))
 
 
+def accurate_neg_loglik(t, d, axis):
+    """-(m t - 3/2 sum log(sin^2 + e^2t cos^2)): SPEC 4's likelihood with the sine from the cross product."""
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    u2 = (d @ a) ** 2
+    w2 = np.sum(np.cross(d, a) ** 2, axis=1)
+    return -(len(u2) * t - 1.5 * float(np.sum(np.log(w2 + math.exp(2.0 * t) * u2))))
+
+
 @pytest.mark.parametrize("seed", range(4))
-def test_beta_mle_is_scipys_bounded_brent(seed):
+def test_beta_mle_agrees_with_scipys_bounded_brent(seed):
+    """An independent optimiser (SciPy's bounded Brent search on the likelihood itself, ``xatol`` 1e-10) finds
+    the same maximum for beta in [e^-5, e^5]: to 1e-5, since its ``log1p((beta^2 - 1) u^2)`` loses digits for
+    chords near the axis (1 - u^2 by subtraction); the next test holds the maximum to 1e-10."""
     rng = np.random.default_rng(seed)
     for n in (1, 2, 3, 10, 100, 2000):
         beta = float(np.exp(rng.uniform(-5.0, 5.0)))
         axis = tuple(unit(rng.standard_normal(3)))
         d = beta_orientations(rng, n, beta, axis)
-        assert beta_mle(d, axis) == reference_beta(d, axis)
+        assert beta_mle(d, axis) == pytest.approx(reference_beta(d, axis), rel=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_beta_mle_is_the_maximum_over_the_whole_config_range(seed):
+    """beta from 1e-6 to 1e6: no step either way raises the likelihood (evaluated with the sine from the cross
+    product, so it keeps its digits next to the axis, where the SciPy reference loses them)."""
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(40):
+        n = int(rng.integers(1, 3000))
+        beta = float(np.exp(rng.uniform(math.log(1e-6), math.log(1e6))))
+        axis = tuple(unit(rng.standard_normal(3)))
+        d = beta_orientations(rng, n, beta, axis)
+        t = math.log(beta_mle(d, axis))
+        f0 = accurate_neg_loglik(t, d, axis)
+        for h in (-1e-3, -1e-6, 1e-6, 1e-3):
+            assert accurate_neg_loglik(t + h, d, axis) >= f0 - 1e-10 * abs(f0)
+
+
+@pytest.mark.parametrize("cos2", [0.01, 0.2, 1.0 / 3.0, 0.5, 0.9])
+def test_beta_mle_closed_form_for_one_polar_angle(cos2):
+    """Directions on one cone about the axis: the score ``m - 3 sum f`` vanishes at f = 1/3, so
+    beta_hat = sqrt((1 - u^2) / (2 u^2)) (1/sqrt(2) at 45 degrees, 1 at the magic angle's u^2 = 1/3)."""
+    phi = np.random.default_rng(4).uniform(0.0, 2.0 * math.pi, 50)
+    s = math.sqrt(1.0 - cos2)
+    d = np.column_stack([s * np.cos(phi), s * np.sin(phi), np.full(50, math.sqrt(cos2))])
+    assert beta_mle(d) == pytest.approx(math.sqrt((1.0 - cos2) / (2.0 * cos2)), rel=1e-12)
+
+
+def test_beta_mle_degenerate_directions():
     import warnings
 
-    for d in (np.tile([0.0, 0.0, 1.0], (5, 1)), np.tile([1.0, 0.0, 0.0], (5, 1)), np.array([[1.0, 1.0, 0.0]])):
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", RuntimeWarning)  # no warning for the user from degenerate chords
-            assert beta_mle(d) == reference_beta(d)
+    from engine.estimators import BETA_LOG_BOUND
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no warning for the user from degenerate chords
+        assert beta_mle(np.tile([0.0, 0.0, 1.0], (5, 1))) == math.exp(-BETA_LOG_BOUND)  # all on the axis
+        assert beta_mle(np.tile([1.0, 0.0, 0.0], (5, 1))) == math.exp(BETA_LOG_BOUND)  # all perpendicular
+        assert beta_mle(np.array([[1.0, 1.0, 0.0]])) == math.exp(BETA_LOG_BOUND)
     assert math.isnan(beta_mle(np.zeros((3, 3))))
 
 
@@ -318,7 +361,8 @@ def test_estimate_equals_numpy_formulas():
     assert est["length"] == float(lengths.mean())
     assert est["radius"] == float(s.r.mean())
     assert (est["kappa1"], est["kappa2"]) == (k1, k2)
-    assert est["beta"] == reference_beta(ch, axis)
+    assert est["beta"] == beta_mle(ch, axis)
+    assert est["beta"] == pytest.approx(reference_beta(ch, axis), rel=1e-7)
     # radii vary along these chains: each fiber is a tube of varying radius (trapezoids of pi r^2, end caps)
     v = []
     for f in range(s.n_fibers):

@@ -399,11 +399,17 @@ class Runner:
             return int(round(budget_share(rd.steps) * self.max_steps))
         return int(rd.steps)
 
+    def _reserve(self, rd: Round) -> int:
+        """Steps of the shared budget ``rd`` leaves to the rounds after it (its ``reserve``)."""
+        if isinstance(rd.reserve, str):
+            return int(round(budget_share(rd.reserve) * self.max_steps))
+        return int(rd.reserve)
+
     def _left(self, rd: Round) -> int:
         pk = self.packer
         left = int(self.round_start) + self._budget(rd) - pk.step_count
         if self.schedule.shared_budget or self.reopened:
-            left = min(left, self.max_steps - pk.step_count)
+            left = min(left, self.max_steps - self._reserve(rd) - pk.step_count)
         return left
 
     def _begin(self, rd: Round) -> bool:
@@ -420,6 +426,8 @@ class Runner:
             skip = "accepted" if accepted else "the structure is within its bands"
         elif (self.schedule.shared_budget or self.reopened) and pk.step_count >= self.max_steps:
             skip = "no steps left"
+        elif (self.schedule.shared_budget or self.reopened) and pk.step_count >= self.max_steps - self._reserve(rd):
+            skip = f"no steps left before the {self._reserve(rd)} it leaves to the rounds after it"
         elif rd.restart and not self.reopened and (pk.x_walk is None or pk.x_walk.shape != pk.system.x.shape):
             skip = "the random walk's centres were not kept"
         if skip:

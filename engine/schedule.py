@@ -38,6 +38,10 @@ A round
     ``restart``
         start the round from the random walk again (centres and radii as generated; the steps run so far
         still count against the budget). The runner keeps the walk's centres for it.
+    ``reserve``
+        with ``shared_budget``: steps of ``packing.max_steps`` the round leaves to the rounds after it, a number
+        or ``"P%"`` of ``packing.max_steps``. The round ends (``budget``) when only those are left, and is
+        skipped when no more are left when it would start.
 
 The *honest floor* of ``max_step`` is ``2 L / (N r_min)`` (``L`` the stop limit, ``N`` the ball count):
 below it, the summed capped displacements of all balls are under the stop limit whatever the forces, so
@@ -80,6 +84,10 @@ OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the win
 # auto's restart round: the collective translation's gain and the factor of the run's rho
 RESTART_GAIN = 16.0
 RESTART_RHO = 3.0
+#: ... and its budget: a share of ``max_steps``, and the steps it leaves to the rounds after it, which resolve the
+#: overlaps it leaves (a restart whose force hovered just above the stop limit once ran to the end of the budget)
+RESTART_BUDGET = "25%"
+RESTART_RESERVE = "10%"
 
 
 @dataclass(frozen=True)
@@ -144,11 +152,14 @@ class Round:
     min_steps: int = 0
     when: str = "always"
     restart: bool = False
+    reserve: int | str = 0
 
     def to_toml(self) -> dict:
         d: dict = {"name": self.name, "steps": self.steps, "stop": self.stop}
         if self.restart:
             d["restart"] = True
+        if self.reserve:
+            d["reserve"] = self.reserve
         if self.target is not None:
             d["target"] = self.target
         if self.stall:
@@ -231,10 +242,11 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # Where the paper's round is not accepted and has bent the fibers beyond the structure bands (stiff or short fibers:
 # its first steps kink joints whose walk angles are a few degrees), restart starts again from the random walk with
 # the collective translation (a pushed fiber moves away as a whole) and three times the recover weight, before the
-# same continue, push and settle (docs/schedules.md has the runs that chose the gain and the weight).
+# same continue, push and settle, within a quarter of the budget (docs/schedules.md has the runs that chose the
+# gain, the weight and the budget).
 _AUTO = (Round("paper", "80%", stall=True),
-         Round("restart", "rest", {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO)}, stall=True,
-               when="structure_lost", restart=True),
+         Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO)}, stall=True,
+               when="structure_lost", restart=True, reserve=RESTART_RESERVE),
          Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
          Round("push", 300, {"rho": Ramp(0.1, 0.0, steps=100, relative=True)}, stop="overlap", when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
@@ -417,13 +429,22 @@ def _parse_round(d: Any, where: str) -> Round:
     restart = d.get("restart", False)
     if not isinstance(restart, bool):
         raise ConfigError(_round_key(where, "restart"), restart, "must be true or false")
+    reserve = d.get("reserve", 0)
+    if isinstance(reserve, float) and reserve.is_integer():
+        reserve = int(reserve)
+    if isinstance(reserve, str):
+        if budget_share(reserve) is None or budget_share(reserve) >= 1.0:
+            raise ConfigError(_round_key(where, "reserve"), reserve,
+                              "must be a whole number >= 0 or 'P%' (a share of max_steps, 0 < P < 100)")
+    elif not isinstance(reserve, int) or isinstance(reserve, bool) or not 0 <= reserve <= 100_000_000:
+        raise ConfigError(_round_key(where, "reserve"), reserve, "must be a whole number in [0, 100000000] or 'P%'")
     params = {}
     for k, v in d.items():
-        if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when", "restart"):
+        if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when", "restart", "reserve"):
             continue
         params[k] = _param_value(k, where, v)
     return Round(name.strip(), steps, params, stop, None if target is None else float(target), stall,
-                 int(min_steps), when, restart)
+                 int(min_steps), when, restart, reserve)
 
 
 def parse_schedule(d: Any, key: str = "packing.schedule") -> Schedule:

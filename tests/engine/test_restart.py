@@ -193,3 +193,46 @@ def test_the_walk_is_kept_only_while_a_restart_round_is_ahead(tmp_path, one_thre
 
     assert "x_walk" in load_state(str(tmp_path / "before.npz"))[2]
     assert "x_walk" not in load_state(str(tmp_path / "after.npz"))[2]
+
+
+def test_auto_restart_leaves_steps_to_the_rounds_after_it(one_thread):
+    """The paper round uses its whole 80 % (a stop limit it cannot meet): the restart round gets what is left but
+    the tenth it reserves, so push still resolves the overlaps. Before the reserve, a restart that hovered above
+    its stop limit ran to the end of the budget and the run ended not converged with overlaps."""
+    from fiberstudio.reproduce.check import overlap_check
+
+    cfg = realistic_config("stiff-k2-1000").with_values({"packing.max_steps": 1200, "packing.stop_factor": 1e-7})
+    run = Runner(Packer(random_walk(cfg), cfg))
+    assert run.run() == "converged"
+    rounds = {e["name"]: e for e in run.log}
+    assert rounds["paper"]["steps"] == 960 and rounds["paper"]["outcome"] == "budget"
+    assert rounds["restart"]["outcome"] == "budget" and rounds["restart"]["steps"] == 1200 - 120 - 960
+    assert rounds["push"]["steps"] > 0 and rounds["push"]["outcome"] == "converged"
+    s = run.packer.system
+    assert overlap_check(s.x, s.r, s.offsets, s.box, 5, 1.0)["overlap_pairs"] == 0
+
+
+def test_a_round_with_no_steps_before_its_reserve_is_skipped_and_says_why(one_thread):
+    d = {**BASE, "packing": {"max_steps": 100, "schedule": {"name": "r", "shared_budget": True, "rounds": [
+        {"name": "a", "steps": 80, "stop": "steps"},
+        {"name": "b", "steps": 50, "stop": "steps", "reserve": "20%"},
+        {"name": "c", "steps": "rest", "stop": "steps", "reserve": 5},
+        {"name": "d", "steps": "rest", "stop": "steps"}]}}}
+    cfg = Config(d)
+    run = Runner(Packer(random_walk(cfg), cfg))
+    run.run()
+    got = [(e["name"], e["steps"], e["outcome"]) for e in run.log]
+    assert got == [("a", 80, "budget"), ("b", 0, "skipped"), ("c", 15, "budget"), ("d", 5, "budget")]
+    assert "20 it leaves" in run.log[1]["reason"]
+
+
+@pytest.mark.parametrize("bad", ["100%", "x%", -1, True, 1.5, "rest"])
+def test_reserve_in_toml_round_trips_and_a_bad_value_names_the_key(bad):
+    sched = get_schedule({"name": "x", "rounds": [{"name": "a", "steps": 10, "reserve": "10%"},
+                                                  {"name": "b", "steps": 10, "reserve": 7}]})
+    assert [r.reserve for r in sched.rounds] == ["10%", 7]
+    assert get_schedule(sched.to_toml()).rounds == sched.rounds
+    assert SCHEDULES["auto"].rounds[1].reserve and get_schedule(SCHEDULES["auto"].to_toml()) == SCHEDULES["auto"]
+    with pytest.raises(ConfigError) as e:
+        get_schedule({"name": "x", "rounds": [{"name": "a", "steps": 10, "reserve": bad}]})
+    assert e.value.key.endswith(".reserve") and "reserve" in str(e.value)

@@ -68,12 +68,14 @@ def structure(initial: dict, final: dict, requested: dict, volume_fraction_reque
     k1, k2, be = (ratio(initial, final, k) for k in ("kappa1", "kappa2", "beta"))
     vf, vq = final.get("volume_fraction"), requested.get("volume_fraction")
     dvf = float(vf) - float(vq) if vf is not None and vq is not None else math.nan
+    vc = initial.get("volume_fraction_analytic")
+    dvc = float(vc) - float(vq) if vc is not None and vq is not None else math.nan
     planar = _planar(requested)
     ok = {"kappa1": k1 >= BAND_KAPPA1, "kappa2": k2 >= BAND_KAPPA2,
           "beta": be >= BAND_BETA_PLANAR if planar else abs(be - 1.0) <= BAND_BETA,
           "volume_fraction": abs(dvf) <= BAND_VOLUME_FRACTION or not volume_fraction_requested}
     return {"kappa1_ratio": k1, "kappa2_ratio": k2, "beta_ratio": be, "volume_fraction_minus_requested": dvf,
-            "within": ok, "within_bands": all(ok.values())}
+            "counted_volume_fraction_minus_requested": dvc, "within": ok, "within_bands": all(ok.values())}
 
 
 def _planar(requested: dict) -> bool:
@@ -101,14 +103,33 @@ def structure_advice(st: dict, requested: dict) -> str:
         hints.append("schedule orient holds planar orientations (the orientation force, SPEC 3.7)")
     if not (st["within"]["kappa2"] and st["within"]["kappa1"]):
         hints.append("schedule bending restores the folded joints (recover rounds)")
+    if not st["within"]["volume_fraction"]:
+        hints.append(_volume_fraction_hint(st, requested))
     def fmt(v: object, scale: float = 1.0, spec: str = ".2f") -> str:
         return "-" if v is None or not math.isfinite(float(v)) else format(scale * float(v), spec)
 
     names = {"kappa1": f"kappa1-hat {fmt(st['kappa1_ratio'])}", "kappa2": f"kappa2-hat {fmt(st['kappa2_ratio'])}",
              "beta": f"beta-hat {fmt(st['beta_ratio'])}",
              "volume_fraction": f"volume fraction {fmt(st['volume_fraction_minus_requested'], 100.0, '+.2f')} points"}
-    text = "outside the structure bands: " + ", ".join(names[k] for k in out) + " (of the walk's)"
+    kept = ", ".join(names[k] for k in out if k != "volume_fraction")
+    parts = ([kept + " of the walk's"] if kept else []) + [names[k] for k in out if k == "volume_fraction"]
+    text = "outside the structure bands: " + ", ".join(parts)
     return text + ("; " + "; ".join(hints) if hints else "")
+
+
+def _volume_fraction_hint(st: dict, requested: dict) -> str:
+    """Why the measured volume fraction missed the request, and what comes closer (``structure_advice``)."""
+    vq = requested.get("volume_fraction")
+    dvf, dvc = st.get("volume_fraction_minus_requested"), st.get("counted_volume_fraction_minus_requested")
+    finite = [v is not None and math.isfinite(float(v)) for v in (vq, dvf, dvc)]
+    if finite[0] and finite[2] and abs(float(dvc)) > 0.5 * BAND_VOLUME_FRACTION:
+        return (f"the whole fibers counted hold {100.0 * (float(vq) + float(dvc)):.2f} % (the count stops at the "
+                "fiber that reaches the request): a larger window or shorter fibers come closer")
+    if finite[0] and finite[1] and float(dvf) < 0.0 and float(vq) + float(dvf) > 0.0:
+        ask = float(vq) * float(vq) / (float(vq) + float(dvf))
+        return ("the union of a chain's balls is about 2 % below the spherocylinder volume the count uses, and "
+                f"packing presses the chains (docs/schedules.md, section 5): volume_fraction = {ask:.3f} comes closer")
+    return "the chains were stretched within the springs' dead band (packing.spring_friction)"
 
 
 def _clean(v: object) -> object:
@@ -139,7 +160,7 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
     sysm = packer.system
     if initial is None:
         rec0 = packer.history.records[0] if packer.history.records else {}
-        initial = {k: rec0.get(k, math.nan) for k in ESTIMATOR_KEYS}
+        initial = {k: rec0.get(k, math.nan) for k in (*ESTIMATOR_KEYS, "volume_fraction_analytic")}
     final = estimate(sysm, cfg.axis, cfg.estimators.voxel_size or None, full=True,
                      softshell=float(cfg.packing.softshell), related_path=int(cfg.packing.related_path))
     last = packer.last
@@ -152,6 +173,8 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
         "seed": int(cfg.seed),
         "requested": requested(cfg),
         "initial": {**{k: initial.get(k, math.nan) for k in ESTIMATOR_KEYS},
+                    # what the fiber count holds: the walk's fiber volumes over |W| (SPEC 4's analytic figure)
+                    "volume_fraction_analytic": initial.get("volume_fraction_analytic", math.nan),
                     # the walk's chords are its main orientations (SPEC 2.4)
                     "orientation_tensor": orientation_tensor(sysm.mu0).tolist() if sysm.n_fibers else None},
         "final": {

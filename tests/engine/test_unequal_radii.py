@@ -166,3 +166,46 @@ def test_structure_advice_of_a_report_with_missing_estimates():
     st["kappa1_ratio"] = None  # as read back from report.json
     text = structure_advice(st, {"beta": 1.0})
     assert "kappa2-hat 0.10" in text and "kappa1-hat -" in text
+
+
+def test_the_volume_fraction_note_names_its_cause():
+    """A missed volume fraction band is explained: whole fibers that overshoot the request (few large fibers in a
+    small window), or the balls' union below the spherocylinder volume the count uses (with the request that
+    makes up for it), or chains stretched."""
+    from engine.report import structure, structure_advice
+
+    walk = {"kappa1": 3.0, "kappa2": 100.0, "beta": 1.0}
+    q = {"beta": 1.0, "volume_fraction": 0.256}
+    few = structure({**walk, "volume_fraction_analytic": 0.3552}, {**walk, "volume_fraction": 0.3490}, q)
+    assert not few["within"]["volume_fraction"]
+    assert few["counted_volume_fraction_minus_requested"] == pytest.approx(0.3552 - 0.256)
+    assert "whole fibers counted hold 35.52 %" in structure_advice(few, q)
+    q = {"beta": 1.0, "volume_fraction": 0.491}
+    union = structure({**walk, "volume_fraction_analytic": 0.4894}, {**walk, "volume_fraction": 0.4777}, q)
+    text = structure_advice(union, q)
+    assert "volume fraction -1.33 points" in text and f"volume_fraction = {0.491 ** 2 / 0.4777:.3f}" in text
+    q = {"beta": 1.0, "volume_fraction": 0.30}
+    up = structure({**walk, "volume_fraction_analytic": 0.301}, {**walk, "volume_fraction": 0.312}, q)
+    assert "stretched" in structure_advice(up, q)
+    ok = structure({**walk, "volume_fraction_analytic": 0.301}, {**walk, "volume_fraction": 0.297}, q)
+    assert structure_advice(ok, q) == ""
+
+
+def test_the_report_counts_what_the_fiber_count_holds():
+    """``initial.volume_fraction_analytic`` is the walk's fiber volume over |W| (the request rounded to whole
+    fibers), summed here from the walk's chains independently of the estimators."""
+    cfg = Config({"seed": 4, "window": {"size": [30.0, 24.0, 28.0]},
+                  "fibers": {"volume_fraction": 0.12, "length": 40.0, "radius": 2.0}, "estimators": {"every": 0}})
+    pk = Packer(random_walk(cfg), cfg)
+    run = Runner(pk)
+    run.run()
+    rep = build_report(run)
+    s = random_walk(cfg)
+    vol = 0.0
+    for f in range(s.n_fibers):
+        xf, rf = s.x[s.offsets[f]:s.offsets[f + 1]], float(s.r[s.offsets[f]])
+        length = float(np.linalg.norm(np.diff(xf, axis=0), axis=1).sum())
+        vol += math.pi * rf * rf * length + 4.0 / 3.0 * math.pi * rf ** 3
+    assert rep["initial"]["volume_fraction_analytic"] == pytest.approx(vol / (30.0 * 24.0 * 28.0), rel=1e-9)
+    st = rep["structure"]
+    assert st["counted_volume_fraction_minus_requested"] == pytest.approx(vol / (30.0 * 24.0 * 28.0) - 0.12, rel=1e-9)

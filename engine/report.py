@@ -93,6 +93,28 @@ def _planar(requested: dict) -> bool:
     return bool(w[int(np.argmax(np.abs(w - 1.0 / 3.0)))] < 1.0 / 3.0)
 
 
+def structure_line(st: dict) -> str:
+    """One line of what a packing kept of its random walk's structure (``pack``'s output, the GUI's panel)."""
+    def fmt(v: object, spec: str) -> str:
+        return "-" if v is None or not math.isfinite(float(v)) else format(float(v), spec)
+
+    dvf = st.get("volume_fraction_minus_requested")
+    return (f"kept of the walk's structure: kappa1-hat {fmt(st.get('kappa1_ratio'), '.2f')}, kappa2-hat "
+            f"{fmt(st.get('kappa2_ratio'), '.2f')}, beta-hat {fmt(st.get('beta_ratio'), '.2f')}; volume fraction "
+            f"{fmt(None if dvf is None else 100.0 * float(dvf), '+.2f')} points from the request")
+
+
+def run_structure(packer: Packer) -> dict | None:
+    """The ``structure`` block (:func:`structure`) of a packer's current configuration against its random walk
+    (the history's step-0 record), or None without that record or fibers. Measures the estimators once."""
+    recs = packer.history.records
+    if not recs or recs[0].get("step") != 0 or not packer.system.n_fibers:
+        return None
+    cfg = packer.config
+    final = estimate(packer.system, cfg.axis, cfg.estimators.voxel_size or None)
+    return structure(recs[0], final, requested(cfg), cfg.fibers.volume_fraction is not None)
+
+
 def structure_advice(st: dict, requested: dict) -> str:
     """One line naming what is outside its band and the schedule that keeps it better (empty when all hold)."""
     out = [k for k, v in st["within"].items() if not v]

@@ -151,12 +151,9 @@ def print_report(rep: dict, out: Any) -> None:
           f"aspect ratio {f(fi.get('aspect_ratio'))}")
     st = rep.get("structure")
     if st:
-        from engine.report import structure_advice
+        from engine.report import structure_advice, structure_line
 
-        dvf = st["volume_fraction_minus_requested"]
-        print(f"kept of the walk's structure: kappa1-hat {f(st['kappa1_ratio'], '{:.2f}')}, kappa2-hat "
-              f"{f(st['kappa2_ratio'], '{:.2f}')}, beta-hat {f(st['beta_ratio'], '{:.2f}')}; volume fraction "
-              f"{f(None if dvf is None else 100 * dvf, '{:+.2f}')} points from the request")
+        print(structure_line(st))
         advice = structure_advice(st, q)
         if advice:
             print("note: " + advice)

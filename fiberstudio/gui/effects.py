@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ["MESSAGE_MS", "Callback", "Effect", "KernelsReady", "MarkField", "RunActive", "ShowDialog", "ShowMessage",
-           "ShowOrientation", "SystemShown", "ViewMessage"]
+           "ShowOrientation", "ShowStructure", "SystemShown", "ViewMessage"]
 
 MESSAGE_MS = 6000  # how long a status bar message stays
 
@@ -75,6 +75,14 @@ class RunActive(Effect):
     """A run started (True) or stopped (False): the fast poll, the run settings and the live view, or not."""
 
     on: bool
+
+
+@dataclass(frozen=True)
+class ShowStructure(Effect):
+    """The parameter panel's line of what the packing kept of its random walk's structure (``text``, plain lines),
+    or hidden when None (a new system, or a run that did not converge)."""
+
+    text: str | None
 
 
 @dataclass(frozen=True)

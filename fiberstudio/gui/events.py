@@ -194,6 +194,9 @@ class Finished(WorkerEvent):
     #: (the fibers' chords, as ``report.json``'s final ``orientation_tensor``), 3 x 3 tuples; None: not measured
     orientation_target: tuple | None = None
     orientation_final: tuple | None = None
+    #: what a converged packing kept of its random walk's structure, and the note on a missed band (``pack``'s
+    #: lines, ``engine.report.structure_line``); empty otherwise
+    structure: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -35,6 +35,7 @@ from fiberstudio.gui.effects import (
     ShowDialog,
     ShowMessage,
     ShowOrientation,
+    ShowStructure,
     SystemShown,
     ViewMessage,
 )
@@ -253,6 +254,7 @@ class AppModel:
     last_error: str | None = None
     steps: StepView = field(default_factory=StepView)  #: the step-by-step mode (`fiberstudio.gui.stepview`)
     orientation: OrientationTensors | None = None  #: the target and achieved tensors of the packing shown
+    structure: str = ""  #: what the packing shown kept of its random walk's structure (``Finished.structure``)
     recording: Path | None = None  #: the movie the 3D view is recorded to (`fiberstudio.gui.recorder`)
     frames_recorded: int = 0  #: frames of it so far
 
@@ -441,6 +443,9 @@ class AppModel:
         if self.orientation is not None:  # the tensors shown were another system's packing
             self.orientation = None
             out.append(ShowOrientation(None))
+        if self.structure:  # and so was the structure kept
+            self.structure = ""
+            out.append(ShowStructure(None))
         return out
 
     def _on_run_started(self, ev: RunStarted) -> list[Effect]:
@@ -468,6 +473,9 @@ class AppModel:
         if ev.orientation_target is not None and ev.orientation_final is not None:
             self.orientation = OrientationTensors(_rows(ev.orientation_target), _rows(ev.orientation_final))
             out.append(ShowOrientation(self.orientation.html()))
+        if ev.structure or self.structure:
+            self.structure = ev.structure
+            out.append(ShowStructure(ev.structure or None))
         return out
 
     def _finished_message(self, ev: Finished) -> list[Effect]:

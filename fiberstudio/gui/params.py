@@ -364,6 +364,18 @@ class ParamPanel(QtWidgets.QWidget):
                 self.orientation_label.setStyleSheet("color: #333; font-size: 11px;")
                 self.orientation_label.hide()
                 grid.addWidget(self.orientation_label, r, 0, 1, 3)
+            if group == "packing":
+                self.structure_label = QtWidgets.QLabel()
+                self.structure_label.setObjectName("structureKept")
+                self.structure_label.setToolTip("What the converged packing kept of its random walk's structure "
+                                                "(kappa1-hat, kappa2-hat and beta-hat over the walk's, the measured "
+                                                "volume fraction against the request), as fiberstudio pack prints it "
+                                                "and report.json's structure holds")
+                self.structure_label.setStyleSheet("color: #333; font-size: 11px;")
+                self.structure_label.setWordWrap(True)
+                self.structure_label.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+                self.structure_label.hide()
+                grid.addWidget(self.structure_label, r, 0, 1, 3)
             vbox.addWidget(box)
         vbox.addStretch(1)
         width = max(r.label.fontMetrics().horizontalAdvance("● " + r.f.name) for r in self.rows.values()) + 4
@@ -436,6 +448,15 @@ class ParamPanel(QtWidgets.QWidget):
         else:
             self.orientation_label.hide()
             self.orientation_label.setText("")
+
+    def set_structure_text(self, text: str | None) -> None:
+        """Show what the packing kept of its random walk's structure (plain lines), or hide it (None)."""
+        if text:
+            self.structure_label.setText(text)
+            self.structure_label.show()
+        else:
+            self.structure_label.hide()
+            self.structure_label.setText("")
 
     def set_external_error(self, key: str, message: str | None) -> None:
         """Mark a field with an error found elsewhere (e.g. by the packer)."""

@@ -148,6 +148,7 @@ class MainWindow(QtWidgets.QMainWindow):
             fx.KernelsReady: self._kernels_ready, fx.SystemShown: self._system_shown, fx.RunActive: self._run_active,
             fx.Callback: lambda e: e.fn(e.result),
             fx.ShowOrientation: lambda e: self.panel.set_orientation_text(e.text),
+            fx.ShowStructure: lambda e: self.panel.set_structure_text(e.text),
         }
 
     # -------------------------------------------------------------------------------------------- state

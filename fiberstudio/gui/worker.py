@@ -545,7 +545,8 @@ class PackWorker:
                         max_overlap_limit=float(pk.config.packing.max_overlap) * float(pk.system.r.min())
                         if pk.system.n_balls else 0.0,
                         total=last.total if last else math.nan, stop_limit=pk.stop_limit(),
-                        end_step_done=bool(pk.end_step_done), **_orientation_tensors(pk))
+                        end_step_done=bool(pk.end_step_done), **_orientation_tensors(pk),
+                        structure=_structure_text(pk) if str(status) == "converged" else "")
 
     def _steps_per_second(self) -> float:
         """Steps per second over the last 2 s of the run."""
@@ -673,6 +674,18 @@ def _message(e: BaseException) -> str:
     if isinstance(e, (ConfigError, StateError)):
         return cli_message(e)
     return f"{type(e).__name__}: {e}" if not isinstance(e, (RuntimeError, SpreadError)) else str(e)
+
+
+def _structure_text(pk: Any) -> str:
+    """``Finished``'s structure: what the packing kept of its random walk (``pack``'s line), then the note on a
+    missed band (``engine.report.structure_advice``); empty without the walk's record."""
+    from engine.report import requested, run_structure, structure_advice, structure_line
+
+    st = run_structure(pk)
+    if st is None:
+        return ""
+    advice = structure_advice(st, requested(pk.config))
+    return structure_line(st) + ("\nnote: " + advice if advice else "")
 
 
 def _orientation_tensors(pk: Any) -> dict[str, tuple | None]:

@@ -442,21 +442,11 @@ class ParamPanel(QtWidgets.QWidget):
 
     def set_orientation_text(self, text: str | None) -> None:
         """Show the target against the achieved orientation tensor (HTML), or hide it (None)."""
-        if text:
-            self.orientation_label.setText(text)
-            self.orientation_label.show()
-        else:
-            self.orientation_label.hide()
-            self.orientation_label.setText("")
+        _show_text(self.orientation_label, text)
 
     def set_structure_text(self, text: str | None) -> None:
         """Show what the packing kept of its random walk's structure (plain lines), or hide it (None)."""
-        if text:
-            self.structure_label.setText(text)
-            self.structure_label.show()
-        else:
-            self.structure_label.hide()
-            self.structure_label.setText("")
+        _show_text(self.structure_label, text)
 
     def set_external_error(self, key: str, message: str | None) -> None:
         """Mark a field with an error found elsewhere (e.g. by the packer)."""
@@ -609,3 +599,13 @@ def _differs(ref: Config, key: str, row: _Row) -> bool:
     except ConfigError:
         return False
 
+
+
+def _show_text(label: QtWidgets.QLabel, text: str | None) -> None:
+    """Show ``text`` in one of the panel's result labels, or hide it (None or empty)."""
+    if text:
+        label.setText(text)
+        label.show()
+    else:
+        label.hide()
+        label.setText("")

@@ -50,6 +50,10 @@ FINISHED = ("converged", "not_converged", "overlap_too_large", "numerical_error"
 OK_STATUSES = ("converged", "random_walk")
 FINAL_KEYS = ("volume_fraction", "volume_fraction_analytic", "length", "radius", "kappa1", "kappa2", "beta",
               "aspect_ratio", "max_overlap", "overlap_pairs")
+#: results.csv's columns of what a converged realization kept of its random walk (report.json's ``structure``)
+STRUCTURE_COLUMNS = {"kept_kappa1": "kappa1_ratio", "kept_kappa2": "kappa2_ratio", "kept_beta": "beta_ratio",
+                     "volume_fraction_minus_requested": "volume_fraction_minus_requested",
+                     "within_bands": "within_bands"}
 RUN_FILES = ("report.json", "state.npz", "history.csv", "checkpoint.npz", "error.txt", "contacts.csv")
 RESULTS = "results.csv"
 #: most realizations (points x seeds) in one sweep: each is a full packing, and validating one costs ~0.25 ms
@@ -441,6 +445,9 @@ def row_from_report(rep: dict) -> dict:
     }
     for k in FINAL_KEYS:
         row[f"final_{k}"] = final.get(k)
+    st = rep.get("structure") or {}
+    for col, k in STRUCTURE_COLUMNS.items():
+        row[col] = st.get(k)
     return row
 
 
@@ -538,7 +545,7 @@ class ResultsTable:
         self.sweep = sweep
         self.columns = (["point", "point_id", "seed", *sweep.keys, "status", "action", "steps", "seconds",
                          "wall_seconds", "n_fibers", "n_balls", "requested_volume_fraction"]
-                        + [f"final_{k}" for k in FINAL_KEYS] + ["run_dir", "host", "error"])
+                        + [f"final_{k}" for k in FINAL_KEYS] + list(STRUCTURE_COLUMNS) + ["run_dir", "host", "error"])
         self.rows: dict[str, dict] = {}
         for rz in sweep.realizations:
             self.rows[rz.run_id] = {"point": rz.point, "point_id": rz.point_id, "seed": rz.seed, **rz.values,

@@ -286,6 +286,11 @@ def test_sweep_on_local_cluster_then_rerun_skips(tmp_path, capsys):
         rep = json.loads((rd / "report.json").read_text())
         assert rep["seed"] == int(r["seed"]) and int(r["steps"]) == rep["steps"]
         assert float(r["final_kappa1"]) == rep["final"]["kappa1"]
+        # what the realization kept of its random walk, for filtering a sweep by it
+        st = rep["structure"]
+        assert float(r["kept_kappa2"]) == st["kappa2_ratio"] and float(r["kept_beta"]) == st["beta_ratio"]
+        assert float(r["volume_fraction_minus_requested"]) == st["volume_fraction_minus_requested"]
+        assert r["within_bands"] == str(st["within_bands"])
     assert (out / "sweep.toml").read_text() == GRID_SWEEP
     mtimes = {r["run_dir"]: (out / r["run_dir"] / "state.npz").stat().st_mtime_ns for r in rows}
 

@@ -84,6 +84,7 @@ OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the win
 # auto's restart round: the collective translation's gain and the factor of the run's rho
 RESTART_GAIN = 16.0
 RESTART_RHO = 3.0
+RESTART_STEP = 0.3  # ... and of its F_max (smaller steps kink the stiff joints less)
 #: ... and its budget: a share of ``max_steps``, and the steps it leaves to the rounds after it, which resolve the
 #: overlaps it leaves (a restart whose force hovered just above the stop limit once ran to the end of the budget)
 RESTART_BUDGET = "25%"
@@ -245,7 +246,8 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # same continue, push and settle, within a quarter of the budget (docs/schedules.md has the runs that chose the
 # gain, the weight and the budget).
 _AUTO = (Round("paper", "80%", stall=True),
-         Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO)}, stall=True,
+         Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO),
+                                           "max_step": Scale(RESTART_STEP)}, stall=True,
                when="structure_lost", restart=True, reserve=RESTART_RESERVE),
          Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
          Round("push", 300, {"rho": Ramp(0.1, 0.0, steps=100, relative=True)}, stop="overlap", when="not_accepted"),

@@ -226,6 +226,7 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
     if runner.status == "converged" and sysm.n_fibers:
         rep["structure"] = structure(rep["initial"], rep["final"], rep["requested"],
                                      cfg.fibers.volume_fraction is not None)
+        rep["structure"]["note"] = structure_advice(rep["structure"], rep["requested"])  # pack's note ("" if none)
     rep["schedule"] = {"name": runner.schedule.name, "title": runner.schedule.title,
                        "rounds": [dict(e) for e in runner.log], "definition": runner.schedule.describe()}
     reason = packer.status_reason

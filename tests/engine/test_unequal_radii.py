@@ -209,3 +209,5 @@ def test_the_report_counts_what_the_fiber_count_holds():
     assert rep["initial"]["volume_fraction_analytic"] == pytest.approx(vol / (30.0 * 24.0 * 28.0), rel=1e-9)
     st = rep["structure"]
     assert st["counted_volume_fraction_minus_requested"] == pytest.approx(vol / (30.0 * 24.0 * 28.0) - 0.12, rel=1e-9)
+    # five fibers of 2.7 % each: the count overshoots 12 % by more than a point, and report.json says so
+    assert not st["within"]["volume_fraction"] and "the whole fibers counted hold" in st["note"]

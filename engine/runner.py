@@ -494,14 +494,17 @@ class Runner:
         floors = []
         for j in range(STALL_CHECKS):
             k = values.shape[0] - j * STALL_EVERY
-            if k < STALL_FIRST:
-                return False
-            hit, floor = stalled(values[:k], pk.stop_limit())
+            hit, floor = stalled(values[:k], pk.stop_limit()) if k >= STALL_FIRST else (False, math.nan)
             if not hit:
-                return False
+                break
             floors.append(floor)
-        self._stall_floor = floors[0]
-        return True
+        if len(floors) == STALL_CHECKS:
+            self._stall_floor = floors[0]
+            return True
+        if rd.stall_overlap and overlap_stalled(np.asarray(h.max_overlap[a:], dtype=np.float64), rd.stall_overlap):
+            self._stall_floor = math.nan  # stalled by the largest overlap (``stall_overlap``), not the force's floor
+            return True
+        return False
 
     def _end_round(self, outcome: str) -> None:
         rd = self.rounds[self.index]

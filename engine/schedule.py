@@ -25,6 +25,10 @@ A round
     ``stall``
         also end the round (outcome ``stalled``) when its stop will not be met: the paper's criterion
         (:func:`stalled`), or the largest overlap no longer falls (:func:`overlap_stalled`).
+    ``stall_overlap``
+        for a ``net`` round with ``stall``: a number of steps ``w`` > 0. The round is also stalled when the
+        largest overlap's minimum over its last ``w`` steps is not below 0.9 of its minimum over the ``w``
+        before (:func:`overlap_stalled`), looked at when the paper's rule is.
     ``min_steps``
         steps run before the stop is looked at.
     ``when``
@@ -85,6 +89,7 @@ OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the win
 RESTART_GAIN = 16.0
 RESTART_RHO = 3.0
 RESTART_STEP = 0.3  # ... and of its F_max (smaller steps kink the stiff joints less)
+RESTART_OVERLAP_STALL = 250  # ... and it ends once its largest overlap stops falling over this many steps
 #: ... and its budget: a share of ``max_steps``, and the steps it leaves to the rounds after it, which resolve the
 #: overlaps it leaves (a restart whose force hovered just above the stop limit once ran to the end of the budget)
 RESTART_BUDGET = "25%"
@@ -154,6 +159,7 @@ class Round:
     when: str = "always"
     restart: bool = False
     reserve: int | str = 0
+    stall_overlap: int = 0
 
     def to_toml(self) -> dict:
         d: dict = {"name": self.name, "steps": self.steps, "stop": self.stop}
@@ -161,6 +167,8 @@ class Round:
             d["restart"] = True
         if self.reserve:
             d["reserve"] = self.reserve
+        if self.stall_overlap:
+            d["stall_overlap"] = int(self.stall_overlap)
         if self.target is not None:
             d["target"] = self.target
         if self.stall:
@@ -248,7 +256,7 @@ def _gentle_rounds() -> tuple[Round, ...]:
 _AUTO = (Round("paper", "80%", stall=True),
          Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO),
                                            "max_step": Scale(RESTART_STEP)}, stall=True,
-               when="structure_lost", restart=True, reserve=RESTART_RESERVE),
+               when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL),
          Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
          Round("push", 300, {"rho": Ramp(0.1, 0.0, steps=100, relative=True)}, stop="overlap", when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
@@ -440,13 +448,22 @@ def _parse_round(d: Any, where: str) -> Round:
                               "must be a whole number >= 0 or 'P%' (a share of max_steps, 0 < P < 100)")
     elif not isinstance(reserve, int) or isinstance(reserve, bool) or not 0 <= reserve <= 100_000_000:
         raise ConfigError(_round_key(where, "reserve"), reserve, "must be a whole number in [0, 100000000] or 'P%'")
+    stall_overlap = d.get("stall_overlap", 0)
+    if isinstance(stall_overlap, float) and stall_overlap.is_integer():
+        stall_overlap = int(stall_overlap)
+    if not isinstance(stall_overlap, int) or isinstance(stall_overlap, bool) or not 0 <= stall_overlap <= 10**7:
+        raise ConfigError(_round_key(where, "stall_overlap"), stall_overlap, "must be a whole number in [0, 10000000]")
+    if stall_overlap and not (stop == "net" and stall):
+        raise ConfigError(_round_key(where, "stall_overlap"), stall_overlap,
+                          "is for a round with stop = 'net' and stall = true")
     params = {}
     for k, v in d.items():
-        if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when", "restart", "reserve"):
+        if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when", "restart", "reserve",
+                 "stall_overlap"):
             continue
         params[k] = _param_value(k, where, v)
     return Round(name.strip(), steps, params, stop, None if target is None else float(target), stall,
-                 int(min_steps), when, restart, reserve)
+                 int(min_steps), when, restart, reserve, int(stall_overlap))
 
 
 def parse_schedule(d: Any, key: str = "packing.schedule") -> Schedule:

@@ -236,3 +236,39 @@ def test_reserve_in_toml_round_trips_and_a_bad_value_names_the_key(bad):
     with pytest.raises(ConfigError) as e:
         get_schedule({"name": "x", "rounds": [{"name": "a", "steps": 10, "reserve": bad}]})
     assert e.value.key.endswith(".reserve") and "reserve" in str(e.value)
+
+
+def test_stall_overlap_ends_a_net_round_once_its_largest_overlap_stops_falling(one_thread):
+    """A stop limit the round cannot meet: alone, the paper's stall rule needs two checks (1000 and 1500 steps)
+    and the budget ends the round at 1400; with ``stall_overlap = 100`` it ends at the first check, where the
+    largest overlap's best of its last 100 steps is not below 0.9 of its best of the 100 before (checked here on
+    the history)."""
+    def run_with(rnd):
+        cfg = realistic_config("stubby-chi3").with_values({"packing.max_steps": 1400, "packing.stop_factor": 1e-7,
+                                                           "packing.schedule": {"name": "s", "rounds": [rnd]}})
+        run = Runner(Packer(random_walk(cfg), cfg))
+        run.run()
+        return run
+
+    plain = run_with({"name": "a", "steps": "max_steps", "stall": True})
+    assert (plain.log[0]["steps"], plain.log[0]["outcome"]) == (1400, "budget")
+    run = run_with({"name": "a", "steps": "max_steps", "stall": True, "stall_overlap": 100})
+    e = run.log[0]
+    assert (e["steps"], e["outcome"]) == (1000, "stalled")
+    assert math.isnan(e["force_floor"])  # not the force's floor: the overlap ended it
+    ov = np.asarray(run.packer.history.max_overlap, dtype=np.float64)[-1000:]
+    assert not ov[-100:].min() < 0.9 * ov[-200:-100].min()
+    # the same steps as the plain run up to there: the rule only ends the round
+    np.testing.assert_array_equal(ov, np.asarray(plain.packer.history.max_overlap, dtype=np.float64)[-1400:-400])
+
+
+@pytest.mark.parametrize("rnd", [{"stop": "overlap", "stall": True, "stall_overlap": 50},
+                                 {"stall": False, "stall_overlap": 50}, {"stall": True, "stall_overlap": -1},
+                                 {"stall": True, "stall_overlap": "250"}])
+def test_stall_overlap_in_toml_round_trips_and_a_bad_value_names_the_key(rnd):
+    sched = get_schedule({"name": "x", "rounds": [{"name": "a", "steps": 10, "stall": True, "stall_overlap": 250}]})
+    assert sched.rounds[0].stall_overlap == 250 and get_schedule(sched.to_toml()).rounds == sched.rounds
+    assert SCHEDULES["auto"].rounds[1].stall_overlap > 0
+    with pytest.raises(ConfigError) as e:
+        get_schedule({"name": "x", "rounds": [{"name": "a", "steps": 10, **rnd}]})
+    assert e.value.key.endswith(".stall_overlap")

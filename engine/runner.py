@@ -215,6 +215,13 @@ class Runner:
         return self._target
 
     @property
+    def round_steps_left(self) -> int | None:
+        """Steps the round in progress may still run (its budget, the shared budget and its ``reserve``); None
+        between rounds and after the last."""
+        rd = self.current_round
+        return None if rd is None or self.round_start is None else max(0, self._left(rd))
+
+    @property
     def max_steps(self) -> int:
         """``packing.max_steps`` as the packer has it now (rounds never set it; it may be raised between calls)."""
         return int(self.packer.config.packing.max_steps)

@@ -19,6 +19,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from engine.config import Config, load_toml, save_toml
 from engine.errors import ConfigError, StateError
 from engine.files import remove_stale_temporaries, write_json
@@ -73,24 +75,34 @@ class StepProgress(Observer):
         self.runner = runner
         self.bar = ProgressBar(int(runner.max_steps), quiet=quiet, unit="step", initial=runner.packer.step_count)
         self.tail: deque = deque(maxlen=100)
+        self._left = ("?", -math.inf)  # the last estimate of time_left and when it was made (it is refreshed 4x a s)
 
     def time_left(self) -> str:
-        """Extrapolate log(total force) over the last steps to the stop limit (a round that stops on it)."""
+        """The time the round in progress has left: the running minimum of log(total force) over the last steps,
+        fitted by a line and extrapolated to the stop limit, and at most the round's steps left (a round that
+        will not meet its stop ends by its budget or its stall rule: "<=Ns")."""
         if len(self.tail) < 20:
             return "?"
-        (s0, f0, t0), (s1, f1, t1) = self.tail[0], self.tail[-1]
+        tail = np.asarray(self.tail, dtype=np.float64)
+        s, t = tail[:, 0], tail[:, 2]
+        f = np.minimum.accumulate(tail[:, 1])
         limit = self.runner.packer.stop_limit()
-        if f1 <= limit:
+        if f[-1] <= limit:
             return "0s"
-        if f0 <= 0 or f1 <= 0 or f1 >= f0 or s1 == s0:
+        if not (f[-1] > 0.0 and limit > 0.0 and s[-1] > s[0]):
             return "?"
-        rate = (math.log(f0) - math.log(f1)) / (s1 - s0)
-        steps = (math.log(f1) - math.log(limit)) / rate
-        steps = min(steps, self.runner.max_steps - s1)
-        return f"{steps * (t1 - t0) / (s1 - s0):.0f}s"
+        per_step = (t[-1] - t[0]) / (s[-1] - s[0])
+        x, y = s - s.mean(), np.log(f)
+        slope = float(np.dot(x, y - y.mean()) / np.dot(x, x))  # least squares
+        left = self.runner.round_steps_left
+        need = (math.log(f[-1]) - math.log(limit)) / -slope if slope < 0.0 else math.inf
+        if left is not None and need > left:
+            return f"<={left * per_step:.0f}s"
+        return "?" if not math.isfinite(need) else f"{need * per_step:.0f}s"
 
     def round_started(self, runner: Runner, index: int, rnd) -> None:
         self.tail.clear()
+        self._left = ("?", -math.inf)
 
     def step(self, runner: Runner, rec) -> None:
         self.tail.append((rec.step, rec.total, time.perf_counter()))
@@ -103,8 +115,11 @@ class StepProgress(Observer):
             rmin = float(pk.system.r.min())
             what = f"overlap {rec.max_overlap / rmin:.3g} r_min -> {runner.overlap_target / rmin:.3g}"
         else:
+            now = time.perf_counter()
+            if now - self._left[1] >= 0.25:
+                self._left = (self.time_left(), now)
             what = (f"force {rec.total:.4g}/{pk.stop_limit():.3g}, overlap {rec.max_overlap:.3g}, "
-                    f"left~{self.time_left()}")
+                    f"left~{self._left[0]}")
         self.bar.note(f"{name}: {what}" if name else what, width=200)
         self.bar.set(rec.step)
 

@@ -272,3 +272,23 @@ def test_stall_overlap_in_toml_round_trips_and_a_bad_value_names_the_key(rnd):
     with pytest.raises(ConfigError) as e:
         get_schedule({"name": "x", "rounds": [{"name": "a", "steps": 10, **rnd}]})
     assert e.value.key.endswith(".stall_overlap")
+
+
+def test_round_steps_left_counts_down_within_each_round(one_thread):
+    """``Runner.round_steps_left`` (the progress bar's bound): the round's budget minus its steps, and the shared
+    budget's rest less the round's ``reserve``."""
+    d = {**BASE, "packing": {"max_steps": 100, "schedule": {"name": "r", "shared_budget": True, "rounds": [
+        {"name": "a", "steps": 30, "stop": "steps"},
+        {"name": "b", "steps": "rest", "stop": "steps", "reserve": 20},
+        {"name": "c", "steps": "rest", "stop": "steps"}]}}}
+    seen = []
+
+    class Left(Observer):
+        def step(self, runner, rec):
+            seen.append((runner.round_name, runner.packer.step_count, runner.round_steps_left))
+
+    cfg = Config(d)
+    run = Runner(Packer(random_walk(cfg), cfg), observers=[Left()])
+    run.run()
+    assert all(left == {"a": 30, "b": 80, "c": 100}[name] - step for name, step, left in seen)
+    assert [e["steps"] for e in run.log] == [30, 50, 20] and run.round_steps_left is None

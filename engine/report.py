@@ -144,10 +144,12 @@ def _volume_fraction_hint(st: dict, requested: dict) -> str:
     vq = requested.get("volume_fraction")
     dvf, dvc = st.get("volume_fraction_minus_requested"), st.get("counted_volume_fraction_minus_requested")
     finite = [v is not None and math.isfinite(float(v)) for v in (vq, dvf, dvc)]
-    if finite[0] and finite[2] and abs(float(dvc)) > 0.5 * BAND_VOLUME_FRACTION:
+    if not (finite[0] and finite[1]):
+        return "no measured volume fraction to compare with the request"
+    if finite[2] and abs(float(dvc)) > 0.5 * BAND_VOLUME_FRACTION:
         return (f"the whole fibers counted hold {100.0 * (float(vq) + float(dvc)):.2f} % (the count stops at the "
                 "fiber that reaches the request): a larger window or shorter fibers come closer")
-    if finite[0] and finite[1] and float(dvf) < 0.0 and float(vq) + float(dvf) > 0.0:
+    if float(dvf) < 0.0 and float(vq) + float(dvf) > 0.0:
         ask = float(vq) * float(vq) / (float(vq) + float(dvf))
         return ("the union of a chain's balls is about 2 % below the spherocylinder volume the count uses, and "
                 f"packing presses the chains (docs/schedules.md, section 5): volume_fraction = {ask:.3f} comes closer")

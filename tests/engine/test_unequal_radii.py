@@ -189,6 +189,8 @@ def test_the_volume_fraction_note_names_its_cause():
     assert "stretched" in structure_advice(up, q)
     ok = structure({**walk, "volume_fraction_analytic": 0.301}, {**walk, "volume_fraction": 0.297}, q)
     assert structure_advice(ok, q) == ""
+    gone = structure({**walk, "volume_fraction_analytic": 0.301}, {**walk, "volume_fraction": None}, q)
+    assert "no measured volume fraction" in structure_advice(gone, q)
 
 
 def test_the_report_counts_what_the_fiber_count_holds():

@@ -364,18 +364,6 @@ class ParamPanel(QtWidgets.QWidget):
                 self.orientation_label.setStyleSheet("color: #333; font-size: 11px;")
                 self.orientation_label.hide()
                 grid.addWidget(self.orientation_label, r, 0, 1, 3)
-            if group == "packing":
-                self.structure_label = QtWidgets.QLabel()
-                self.structure_label.setObjectName("structureKept")
-                self.structure_label.setToolTip("What the converged packing kept of its random walk's structure "
-                                                "(kappa1-hat, kappa2-hat and beta-hat over the walk's, the measured "
-                                                "volume fraction against the request), as fiberstudio pack prints it "
-                                                "and report.json's structure holds")
-                self.structure_label.setStyleSheet("color: #333; font-size: 11px;")
-                self.structure_label.setWordWrap(True)
-                self.structure_label.setTextFormat(QtCore.Qt.TextFormat.PlainText)
-                self.structure_label.hide()
-                grid.addWidget(self.structure_label, r, 0, 1, 3)
             vbox.addWidget(box)
         vbox.addStretch(1)
         width = max(r.label.fontMetrics().horizontalAdvance("● " + r.f.name) for r in self.rows.values()) + 4
@@ -383,6 +371,19 @@ class ParamPanel(QtWidgets.QWidget):
             r.label.setMinimumWidth(width)
         scroll.setWidget(body)
         outer.addWidget(scroll, 1)
+
+        # below the parameters, always in view: what the last converged packing kept of its random walk
+        self.structure_label = QtWidgets.QLabel()
+        self.structure_label.setObjectName("structureKept")
+        self.structure_label.setToolTip("What the converged packing kept of its random walk's structure (kappa1-hat, "
+                                        "kappa2-hat and beta-hat over the walk's, the measured volume fraction "
+                                        "against the request), as fiberstudio pack prints it and report.json's "
+                                        "structure holds")
+        self.structure_label.setStyleSheet("color: #1b5e20; padding: 2px 6px; font-size: 11px;")
+        self.structure_label.setWordWrap(True)
+        self.structure_label.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+        self.structure_label.hide()
+        outer.addWidget(self.structure_label)
 
         self.pending_label = QtWidgets.QLabel()
         self.pending_label.setObjectName("pendingLabel")

@@ -1,6 +1,6 @@
 """What a converged packing kept of its random walk's structure, in the desktop app as ``fiberstudio pack`` prints
-it: the worker's `Finished` carries the line and the note on a missed band, the model shows it in the parameter
-panel (``structureKept``) and hides it for a new system; the window test runs under Xvfb."""
+it: the worker's `Finished` carries the line and the note on a missed band, the model shows it below the
+parameter panel's fields (``structureKept``) and hides it for a new system; the window test runs under Xvfb."""
 
 from __future__ import annotations
 

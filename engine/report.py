@@ -93,25 +93,28 @@ def _planar(requested: dict) -> bool:
     return bool(w[int(np.argmax(np.abs(w - 1.0 / 3.0)))] < 1.0 / 3.0)
 
 
+def _fmt(v: object, scale: float = 1.0, spec: str = ".2f") -> str:
+    """A ratio or difference for the structure lines: ``-`` where it is missing or not finite."""
+    return "-" if v is None or not math.isfinite(float(v)) else format(scale * float(v), spec)
+
+
 def structure_line(st: dict) -> str:
     """One line of what a packing kept of its random walk's structure (``pack``'s output, the GUI's panel)."""
-    def fmt(v: object, spec: str) -> str:
-        return "-" if v is None or not math.isfinite(float(v)) else format(float(v), spec)
-
-    dvf = st.get("volume_fraction_minus_requested")
-    return (f"kept of the walk's structure: kappa1-hat {fmt(st.get('kappa1_ratio'), '.2f')}, kappa2-hat "
-            f"{fmt(st.get('kappa2_ratio'), '.2f')}, beta-hat {fmt(st.get('beta_ratio'), '.2f')}; volume fraction "
-            f"{fmt(None if dvf is None else 100.0 * float(dvf), '+.2f')} points from the request")
+    return (f"kept of the walk's structure: kappa1-hat {_fmt(st.get('kappa1_ratio'))}, kappa2-hat "
+            f"{_fmt(st.get('kappa2_ratio'))}, beta-hat {_fmt(st.get('beta_ratio'))}; volume fraction "
+            f"{_fmt(st.get('volume_fraction_minus_requested'), 100.0, '+.2f')} points from the request")
 
 
 def run_structure(packer: Packer) -> dict | None:
     """The ``structure`` block (:func:`structure`) of a packer's current configuration against its random walk
-    (the history's step-0 record), or None without that record or fibers. Measures the estimators once."""
+    (the history's step-0 record), or None without that record or fibers. The current estimates are the last
+    record's when it is of this step (the runner records the final state when a run ends), else measured."""
     recs = packer.history.records
     if not recs or recs[0].get("step") != 0 or not packer.system.n_fibers:
         return None
     cfg = packer.config
-    final = estimate(packer.system, cfg.axis, cfg.estimators.voxel_size or None)
+    final = recs[-1] if recs[-1].get("step") == packer.step_count else estimate(
+        packer.system, cfg.axis, cfg.estimators.voxel_size or None)
     return structure(recs[0], final, requested(cfg), cfg.fibers.volume_fraction is not None)
 
 
@@ -127,12 +130,9 @@ def structure_advice(st: dict, requested: dict) -> str:
         hints.append("schedule bending restores the folded joints (recover rounds)")
     if not st["within"]["volume_fraction"]:
         hints.append(_volume_fraction_hint(st, requested))
-    def fmt(v: object, scale: float = 1.0, spec: str = ".2f") -> str:
-        return "-" if v is None or not math.isfinite(float(v)) else format(scale * float(v), spec)
-
-    names = {"kappa1": f"kappa1-hat {fmt(st['kappa1_ratio'])}", "kappa2": f"kappa2-hat {fmt(st['kappa2_ratio'])}",
-             "beta": f"beta-hat {fmt(st['beta_ratio'])}",
-             "volume_fraction": f"volume fraction {fmt(st['volume_fraction_minus_requested'], 100.0, '+.2f')} points"}
+    names = {"kappa1": f"kappa1-hat {_fmt(st['kappa1_ratio'])}", "kappa2": f"kappa2-hat {_fmt(st['kappa2_ratio'])}",
+             "beta": f"beta-hat {_fmt(st['beta_ratio'])}",
+             "volume_fraction": f"volume fraction {_fmt(st['volume_fraction_minus_requested'], 100.0, '+.2f')} points"}
     kept = ", ".join(names[k] for k in out if k != "volume_fraction")
     parts = ([kept + " of the walk's"] if kept else []) + [names[k] for k in out if k == "volume_fraction"]
     text = "outside the structure bands: " + ", ".join(parts)

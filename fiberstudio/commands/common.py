@@ -151,12 +151,11 @@ def print_report(rep: dict, out: Any) -> None:
           f"aspect ratio {f(fi.get('aspect_ratio'))}")
     st = rep.get("structure")
     if st:
-        from engine.report import structure_advice, structure_line
+        from engine.report import structure_line
 
         print(structure_line(st))
-        advice = structure_advice(st, q)
-        if advice:
-            print("note: " + advice)
+        if st.get("note"):  # engine.report.structure_advice, written by build_report
+            print("note: " + st["note"])
     sch = rep.get("schedule") or {}
     ran = [r for r in sch.get("rounds", []) if r.get("outcome") != "skipped"]
     if ran:

@@ -118,15 +118,16 @@ def run_structure(packer: Packer) -> dict | None:
     return structure(recs[0], final, requested(cfg), cfg.fibers.volume_fraction is not None)
 
 
-def structure_advice(st: dict, requested: dict) -> str:
-    """One line naming what is outside its band and the schedule that keeps it better (empty when all hold)."""
+def structure_advice(st: dict, requested: dict, schedule: str = "") -> str:
+    """One line naming what is outside its band and the schedule that keeps it better (empty when all hold);
+    a schedule is not named to a run that used it (``schedule``)."""
     out = [k for k, v in st["within"].items() if not v]
     if not out:
         return ""
     hints = []
-    if not st["within"]["beta"] and _planar(requested):
+    if not st["within"]["beta"] and _planar(requested) and schedule != "orient":
         hints.append("schedule orient holds planar orientations (the orientation force, SPEC 3.7)")
-    if not (st["within"]["kappa2"] and st["within"]["kappa1"]):
+    if not (st["within"]["kappa2"] and st["within"]["kappa1"]) and schedule != "bending":
         hints.append("schedule bending restores the folded joints (recover rounds)")
     if not st["within"]["volume_fraction"]:
         hints.append(_volume_fraction_hint(st, requested))
@@ -228,7 +229,8 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
     if runner.status == "converged" and sysm.n_fibers:
         rep["structure"] = structure(rep["initial"], rep["final"], rep["requested"],
                                      cfg.fibers.volume_fraction is not None)
-        rep["structure"]["note"] = structure_advice(rep["structure"], rep["requested"])  # pack's note ("" if none)
+        rep["structure"]["note"] = structure_advice(rep["structure"], rep["requested"],  # pack's note ("" if none)
+                                                    runner.schedule.name)
     rep["schedule"] = {"name": runner.schedule.name, "title": runner.schedule.title,
                        "rounds": [dict(e) for e in runner.log], "definition": runner.schedule.describe()}
     reason = packer.status_reason

@@ -680,11 +680,12 @@ def _structure_text(pk: Any) -> str:
     """``Finished``'s structure: what the packing kept of its random walk (``pack``'s line), then the note on a
     missed band (``engine.report.structure_advice``); empty without the walk's record."""
     from engine.report import requested, run_structure, structure_advice, structure_line
+    from engine.schedule import schedule_of
 
     st = run_structure(pk)
     if st is None:
         return ""
-    advice = structure_advice(st, requested(pk.config))
+    advice = structure_advice(st, requested(pk.config), schedule_of(pk.config).name)
     return structure_line(st) + ("\nnote: " + advice if advice else "")
 
 

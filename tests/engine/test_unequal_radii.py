@@ -165,6 +165,7 @@ def test_structure_advice_of_a_report_with_missing_estimates():
                    {"beta": 1.0, "volume_fraction": 0.3})
     st["kappa1_ratio"] = None  # as read back from report.json
     text = structure_advice(st, {"beta": 1.0})
+    assert "schedule bending" in text and "schedule bending" not in structure_advice(st, {"beta": 1.0}, "bending")
     assert "kappa2-hat 0.10" in text and "kappa1-hat -" in text
 
 

@@ -27,6 +27,27 @@ def fiber_volume(length: np.ndarray | float, radius: np.ndarray | float) -> np.n
     return math.pi * radius**2 * length + 4.0 / 3.0 * math.pi * radius**3
 
 
+def walk_length(length: np.ndarray | float, radius: np.ndarray | float) -> np.ndarray | float:
+    """Polyline length of the walk's chain for a drawn length and a radius fixed along it.
+
+    The walk takes ``floor(2 l / r + 1/2)`` steps of ``r / 2`` (the ball count of :func:`check_ball_count` less
+    one), so its chain is up to ``r / 4`` shorter or longer than ``l``, and one ball (length 0) for ``l < r / 4``.
+    The count from ``volume_fraction`` sums the spherocylinders of these lengths, the fibers the walk builds.
+    """
+    return np.floor(2.0 * np.asarray(length, dtype=np.float64) / radius + 0.5) * (0.5 * np.asarray(radius))
+
+
+def counted_length(length: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """The length the count from ``volume_fraction`` gives a fiber: the walk's (:func:`walk_length`).
+
+    Where that is within a millionth of a radius of the drawn length, the drawn length is kept: the volumes then
+    agree to far below anything measured, and the counts of configurations whose lengths the walk already
+    builds (every preset, every reproduction, Fig. 7's one-ball fibers of length 1e-6) keep their bits.
+    """
+    built = walk_length(length, radius)
+    return np.where(np.abs(built - length) <= 1e-6 * radius, length, built)
+
+
 def chain_volume(r: np.ndarray) -> float:
     """Volume of a chain of the walk with ball radii ``r`` (step ``r_{i+1} / 2``): a tube of varying radius.
 
@@ -133,7 +154,8 @@ def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator],
                          limit: tuple[int, str] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-fiber length and (mean) radius, and so the fiber count.
 
-    With ``volume_fraction``, it stops (ConfigError, see :func:`check_ball_count`) as soon as the fibers drawn
+    With ``volume_fraction``, fibers are added until the spherocylinders of the chains the walk builds
+    (:func:`counted_length`, SPEC 2.2's polyline length) reach ``volume_fraction * |W|``. With ``volume_fraction``, it stops (ConfigError, see :func:`check_ball_count`) as soon as the fibers drawn
     so far need more balls than ``limit`` allows.
     """
     fib = cfg.fibers
@@ -159,7 +181,7 @@ def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator],
         lc = distributions.sample(fib.length, rngs[STREAM_LENGTH], _CHUNK)
         rc = radii(_CHUNK)
         with np.errstate(over="ignore", under="ignore"):  # a tiny radius: a zero volume, caught below
-            vc = np.cumsum(fiber_volume(lc, rc)) + total
+            vc = np.cumsum(fiber_volume(counted_length(lc, rc), rc)) + total
         k = int(np.searchsorted(vc, target, side="left"))
         last = k < _CHUNK
         if last:

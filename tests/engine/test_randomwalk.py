@@ -171,23 +171,50 @@ def test_count_from_volume_fraction_table1(phi):
         assert s.n_fibers == 100  # Table I
 
 
+def _built_volumes(s) -> np.ndarray:
+    """Spherocylinder volume of each chain the walk built, its length summed from its centres."""
+    out = np.empty(s.n_fibers)
+    for f in range(s.n_fibers):
+        xf, rf = s.x[s.offsets[f]:s.offsets[f + 1]], float(s.r[s.offsets[f]])
+        length = float(np.linalg.norm(np.diff(xf, axis=0), axis=1).sum())
+        out[f] = math.pi * rf * rf * length + 4.0 / 3.0 * math.pi * rf ** 3
+    return out
+
+
+def _assert_smallest_count(s, target: float) -> None:
+    """The walk's chains hold the target, and all but the last one do not (SPEC 2.2, on the chains built)."""
+    cum = np.cumsum(_built_volumes(s))
+    assert cum[-1] >= target * (1.0 - 1e-12)
+    assert cum[-2] < target
+
+
 def test_count_from_volume_fraction_random_lengths_and_many_fibers():
-    # more than one 4096-fiber chunk; lengths drawn from a distribution
+    # more than one 4096-fiber chunk; lengths drawn from a distribution, most of them not a whole number of steps
     spec = {"dist": "uniform", "low": 0.5, "high": 1.5}
     phi = 0.006
     cfg = Config({"seed": 4, "window": {"size": 100.0},
                   "fibers": {"volume_fraction": phi, "length": spec, "radius": 0.5}})
     s = random_walk(cfg)
-    # the engine draws the lengths from its length stream; redo the sum with those draws
-    from engine import distributions
-    from engine.randomwalk import STREAM_LENGTH
+    assert s.n_fibers > 4096
+    _assert_smallest_count(s, phi * 1e6)
 
-    rng = streams(4)[STREAM_LENGTH]
-    ls = np.concatenate([distributions.sample(spec, rng, 4096) for _ in range(3)])
-    cum = np.cumsum(math.pi * 0.25 * ls + 4 / 3 * math.pi * 0.125)
-    n = int(np.argmax(cum >= phi * 1e6)) + 1
-    assert cum[-1] >= phi * 1e6 and n > 4096
-    assert s.n_fibers == n
+
+@pytest.mark.parametrize("fibers", [
+    {"length": 10.0, "radius": 1.5},  # 13 steps of 0.75: the chain is 9.75 long
+    {"length": 0.5, "radius": 2.0},  # shorter than a step: the walk makes one step of 1
+    {"length": 7.3, "radius": {"dist": "gamma", "mean": 1.2, "sd": 0.3}, "radius_mode": "per_fiber"},
+])
+def test_count_holds_the_request_on_the_chains_the_walk_builds(fibers):
+    """The count sums the fibers the walk builds (``floor(2 l / r + 1/2)`` steps of ``r / 2``), not the lengths
+    drawn: a request of 30 % is 30 % of the chains' spherocylinders, to one fiber."""
+    cfg = Config({"seed": 8, "window": {"size": [30.0, 26.0, 34.0]},
+                  "fibers": {"volume_fraction": 0.3, **fibers}, "estimators": {"every": 0}})
+    s = random_walk(cfg)
+    _assert_smallest_count(s, 0.3 * 30.0 * 26.0 * 34.0)
+    from engine.estimators import analytic_volume_fraction
+
+    one = _built_volumes(s).max() / (30.0 * 26.0 * 34.0)
+    assert 0.3 <= analytic_volume_fraction(s) < 0.3 + one
 
 
 def test_count_given_directly():

@@ -71,11 +71,19 @@ def structure(initial: dict, final: dict, requested: dict, volume_fraction_reque
     vc = initial.get("volume_fraction_analytic")
     dvc = float(vc) - float(vq) if vc is not None and vq is not None else math.nan
     planar = _planar(requested)
-    ok = {"kappa1": k1 >= BAND_KAPPA1, "kappa2": k2 >= BAND_KAPPA2,
-          "beta": be >= BAND_BETA_PLANAR if planar else abs(be - 1.0) <= BAND_BETA,
+    ok = {"kappa1": k1 >= BAND_KAPPA1 or _unmeasured(initial, "kappa1"),
+          "kappa2": k2 >= BAND_KAPPA2 or _unmeasured(initial, "kappa2"),
+          "beta": (be >= BAND_BETA_PLANAR if planar else abs(be - 1.0) <= BAND_BETA) or _unmeasured(initial, "beta"),
           "volume_fraction": abs(dvf) <= BAND_VOLUME_FRACTION or not volume_fraction_requested}
     return {"kappa1_ratio": k1, "kappa2_ratio": k2, "beta_ratio": be, "volume_fraction_minus_requested": dvf,
             "counted_volume_fraction_minus_requested": dvc, "within": ok, "within_bands": all(ok.values())}
+
+
+def _unmeasured(walk: dict, key: str) -> bool:
+    """Whether the random walk has no value of ``key`` to keep (chains of one step have no joint, so no
+    kappa-hat): that band is not judged. A walk's value lost by the packing is judged, and missed."""
+    v = walk.get(key)
+    return v is None or not math.isfinite(float(v))
 
 
 def _planar(requested: dict) -> bool:
@@ -125,8 +133,9 @@ def structure_advice(st: dict, requested: dict, schedule: str = "") -> str:
     if not out:
         return ""
     hints = []
-    if not st["within"]["beta"] and _planar(requested) and schedule != "orient":
-        hints.append("schedule orient holds planar orientations (the orientation force, SPEC 3.7)")
+    if not st["within"]["beta"] and schedule != "orient":
+        hints.append("schedule orient holds planar orientations (the orientation force, SPEC 3.7)" if _planar(requested)
+                     else "schedule orient keeps the orientations closer (the orientation force, SPEC 3.7)")
     if not (st["within"]["kappa2"] and st["within"]["kappa1"]) and schedule != "bending":
         hints.append("schedule bending restores the folded joints (recover rounds)")
     if not st["within"]["volume_fraction"]:

@@ -161,12 +161,39 @@ def test_structure_advice_of_a_report_with_missing_estimates():
     """report.json writes a missing estimate (NaN) as null: the CLI's note on the structure bands still prints."""
     from engine.report import structure, structure_advice
 
-    st = structure({"kappa1": None, "kappa2": 100.0, "beta": 1.0}, {"kappa1": 3.0, "kappa2": 10.0, "beta": 1.0},
+    st = structure({"kappa1": 10.0, "kappa2": 100.0, "beta": 1.0}, {"kappa1": None, "kappa2": 10.0, "beta": 1.0},
                    {"beta": 1.0, "volume_fraction": 0.3})
     st["kappa1_ratio"] = None  # as read back from report.json
     text = structure_advice(st, {"beta": 1.0})
     assert "schedule bending" in text and "schedule bending" not in structure_advice(st, {"beta": 1.0}, "bending")
-    assert "kappa2-hat 0.10" in text and "kappa1-hat -" in text
+    assert "kappa2-hat 0.10" in text and "kappa1-hat -" in text  # the walk had one: its loss is a miss
+
+
+def test_a_band_the_walk_has_no_value_for_is_not_judged():
+    """Chains of one step have no joint, so no kappa-hat: those bands are not judged (and no schedule bending
+    is suggested), while a value the walk had and the packing lost is a miss."""
+    from engine.report import structure, structure_advice
+
+    q = {"beta": 1.0, "volume_fraction": 0.3}
+    walk = {"kappa1": None, "kappa2": float("nan"), "beta": 1.0, "volume_fraction_analytic": 0.301}
+    st = structure(walk, {"kappa1": None, "kappa2": None, "beta": 1.02, "volume_fraction": 0.298}, q)
+    assert st["within_bands"] and structure_advice(st, q) == ""
+    lost = structure({**walk, "beta": 1.0}, {"kappa1": None, "kappa2": None, "beta": None, "volume_fraction": 0.298}, q)
+    assert not lost["within"]["beta"] and lost["within"]["kappa2"]
+
+
+def test_a_lost_orientation_names_the_orient_schedule_for_every_beta():
+    """beta-hat outside its band: schedule orient is named for aligned (beta <= 1) as for planar requests, and not
+    to a run that used it."""
+    from engine.report import structure, structure_advice
+
+    walk = {"kappa1": 10.0, "kappa2": 100.0, "beta": 0.0114}
+    for beta, now, word in ((0.01, 0.0257, "keeps the orientations closer"), (10.0, 2.0, "holds planar")):
+        q = {"beta": beta, "volume_fraction": 0.3}
+        st = structure({**walk, "beta": walk["beta"] if beta < 1 else 9.7},
+                       {"kappa1": 9.0, "kappa2": 95.0, "beta": now, "volume_fraction": 0.299}, q)
+        assert not st["within"]["beta"], beta
+        assert word in structure_advice(st, q) and "orient" not in structure_advice(st, q, "orient")
 
 
 def test_the_volume_fraction_note_names_its_cause():

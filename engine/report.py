@@ -136,8 +136,12 @@ def structure_advice(st: dict, requested: dict, schedule: str = "") -> str:
     if not st["within"]["beta"] and schedule != "orient":
         hints.append("schedule orient holds planar orientations (the orientation force, SPEC 3.7)" if _planar(requested)
                      else "schedule orient keeps the orientations closer (the orientation force, SPEC 3.7)")
-    if not (st["within"]["kappa2"] and st["within"]["kappa1"]) and schedule != "bending":
-        hints.append("schedule bending restores the folded joints (recover rounds)")
+    if not (st["within"]["kappa2"] and st["within"]["kappa1"]):
+        if schedule != "bending":
+            hints.append("schedule bending restores the folded joints (recover rounds)")
+        rods = _rod_limit_hint(requested)
+        if rods:
+            hints.append(rods)
     if not st["within"]["volume_fraction"]:
         hints.append(_volume_fraction_hint(st, requested))
     names = {"kappa1": f"kappa1-hat {_fmt(st['kappa1_ratio'])}", "kappa2": f"kappa2-hat {_fmt(st['kappa2_ratio'])}",
@@ -147,6 +151,28 @@ def structure_advice(st: dict, requested: dict, schedule: str = "") -> str:
     parts = ([kept + " of the walk's"] if kept else []) + [names[k] for k in out if k == "volume_fraction"]
     text = "outside the structure bands: " + ", ".join(parts)
     return text + ("; " + "; ".join(hints) if hints else "")
+
+
+ROD_CONTACT_LIMIT = 5.4  # random packings of long rigid rods: phi x aspect ratio about 5.4 (Philipse 1996)
+
+
+def _rod_limit_hint(requested: dict) -> str:
+    """For straight fibers (their walk's persistence, about kappa1 + kappa2 steps, longer than the fiber) at a
+    near-isotropic request (0.5 <= beta <= 2) above the random rod packing's ``phi chi`` of about 5.4 (Philipse,
+    Langmuir 12, 1127, 1996): no hardcore isotropic packing keeps them straight. Else empty."""
+    try:
+        phi, length, r = (float(requested[k]) for k in ("volume_fraction", "length", "radius"))
+        beta, stiff = requested.get("beta"), float(requested["kappa1"]) + float(requested["kappa2"])
+    except (KeyError, TypeError, ValueError):
+        return ""
+    if beta is None or not 0.5 <= float(beta) <= 2.0 or not (r > 0.0 and length > 0.0):
+        return ""
+    chi = (2.0 * r + length) / (2.0 * r)
+    if phi * chi <= ROD_CONTACT_LIMIT or stiff <= 2.0 * length / r:
+        return ""
+    return (f"straight fibers pack at random only up to volume fraction x aspect ratio of about {ROD_CONTACT_LIMIT} "
+            f"(Philipse 1996), and this request has {phi * chi:.1f}: they bend to fit, or need a lower "
+            f"volume_fraction (about {ROD_CONTACT_LIMIT / chi:.2f}) or aligned orientations (a smaller beta)")
 
 
 def _volume_fraction_hint(st: dict, requested: dict) -> str:

@@ -241,3 +241,18 @@ def test_the_report_counts_what_the_fiber_count_holds():
     assert st["counted_volume_fraction_minus_requested"] == pytest.approx(vol / (30.0 * 24.0 * 28.0) - 0.12, rel=1e-9)
     # five fibers of 2.7 % each: the count overshoots 12 % by more than a point, and report.json says so
     assert not st["within"]["volume_fraction"] and "the whole fibers counted hold" in st["note"]
+
+
+def test_straight_fibers_beyond_the_random_rod_limit_are_told_so():
+    """Stiff fibers (kappa2 far above the fiber's steps) asked isotropic at phi x chi above 5.4 cannot stay
+    straight: the note says so, with the volume fraction that would fit; bent or aligned requests are not told."""
+    from engine.report import structure, structure_advice
+
+    walk = {"kappa1": 3000.0, "kappa2": 1e5, "beta": 1.0}
+    now = {"kappa1": 30.0, "kappa2": 448.0, "beta": 1.0, "volume_fraction": 0.297}
+    q = {"beta": 1.0, "volume_fraction": 0.3, "length": 45.0, "radius": 1.0, "kappa1": 10.0, "kappa2": 1e5}
+    st = structure(walk, now, q)
+    text = structure_advice(st, q)
+    assert "Philipse" in text and "has 7.0" in text and "about 0.23" in text
+    for other in ({**q, "kappa2": 50.0}, {**q, "beta": 0.1}, {**q, "volume_fraction": 0.2}):
+        assert "Philipse" not in structure_advice(structure(walk, now, other), other), other

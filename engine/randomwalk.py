@@ -269,6 +269,34 @@ class _PointRadii:
             n *= 2
 
 
+EXPECTED_CHAINS = 2000  # chains drawn for the expected per_point fiber volume
+EXPECTED_SEED = 20110310  # a fixed stream: the expectation is the model's, not one realization's
+
+
+def expected_point_chain_volume(cfg: Config, n: int = EXPECTED_CHAINS) -> float:
+    """The expected volume (:func:`chain_volume`) of one ``per_point`` fiber of the configuration, from ``n``
+    chains drawn as the walk draws them (lengths from ``fibers.length``, radii by :class:`_PointRadii`) on a
+    fixed stream.
+
+    A chain steps ``r_i / 2``, so where its radii are large it has fewer balls: its tube lies between
+    ``pi l E[r^2]`` (radii correlated along the whole chain) and ``pi l E[r^3] / E[r]`` (uncorrelated), as the
+    correlation length ``fibers.radius_correlation`` compares with the fiber. No closed form covers both.
+    """
+    fib = cfg.fibers
+    key = (repr(fib.length), repr(fib.radius), float(fib.radius_correlation), int(n))
+    if key not in _EXPECTED:  # 0.2 s: the GUI asks on every summary and live curve update
+        rng = np.random.default_rng(EXPECTED_SEED)
+        draw = _PointRadii(cfg, rng, (2**62, "the expectation"))
+        lengths = distributions.sample(fib.length, rng, n)
+        if len(_EXPECTED) > 64:
+            _EXPECTED.clear()
+        _EXPECTED[key] = float(np.mean([chain_volume(draw.chain(float(length))) for length in lengths]))
+    return _EXPECTED[key]
+
+
+_EXPECTED: dict[tuple, float] = {}
+
+
 def _per_point_radii(cfg: Config, lengths: np.ndarray, rng: np.random.Generator,
                      limit: tuple[int, str] | int | None = None) -> list[np.ndarray]:
     """The radius sequences of chains of the given lengths (:class:`_PointRadii`).

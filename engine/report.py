@@ -24,8 +24,14 @@ def requested(cfg: Config) -> dict:
     else:
         # the expected spherocylinder volume pi r^2 l + 4/3 pi r^3 of lengths and radii drawn independently:
         # E[r^2] and E[r^3], not the volume of the mean fiber (which for spread radii is far below it)
-        r2, r3 = distributions.moment(fib.radius, 2), distributions.moment(fib.radius, 3)
-        vf = float(fib.count) * (math.pi * r2 * distributions.mean(fib.length) + 4.0 / 3.0 * math.pi * r3)
+        if fib.radius_mode == "per_point":
+            # a per_point chain steps r_i / 2: its balls are fewer where they are large (no closed form)
+            from engine.randomwalk import expected_point_chain_volume
+
+            vf = float(fib.count) * expected_point_chain_volume(cfg)
+        else:
+            r2, r3 = distributions.moment(fib.radius, 2), distributions.moment(fib.radius, 3)
+            vf = float(fib.count) * (math.pi * r2 * distributions.mean(fib.length) + 4.0 / 3.0 * math.pi * r3)
         box = cfg.window.size
         vf /= box[0] * box[1] * box[2]
     return {
@@ -157,7 +163,7 @@ ROD_CONTACT_LIMIT = 5.4  # random packings of long rigid rods: phi x aspect rati
 
 
 def _rod_limit_hint(requested: dict) -> str:
-    """For straight fibers (their walk's persistence, about kappa1 + kappa2 steps, longer than the fiber) at a
+    """For straight fibers (their walk's persistence, about kappa1 + kappa2 steps, ten times the fiber's steps) at a
     near-isotropic request (0.5 <= beta <= 2) above the random rod packing's ``phi chi`` of about 5.4 (Philipse,
     Langmuir 12, 1127, 1996): no hardcore isotropic packing keeps them straight. Else empty."""
     try:
@@ -168,7 +174,7 @@ def _rod_limit_hint(requested: dict) -> str:
     if beta is None or not 0.5 <= float(beta) <= 2.0 or not (r > 0.0 and length > 0.0):
         return ""
     chi = (2.0 * r + length) / (2.0 * r)
-    if phi * chi <= ROD_CONTACT_LIMIT or stiff <= 2.0 * length / r:
+    if phi * chi <= ROD_CONTACT_LIMIT or stiff < 10.0 * (2.0 * length / r):  # tangents 0.9 correlated end to end
         return ""
     return (f"straight fibers pack at random only up to volume fraction x aspect ratio of about {ROD_CONTACT_LIMIT} "
             f"(Philipse 1996), and this request has {phi * chi:.1f}: they bend to fit, or need a lower "

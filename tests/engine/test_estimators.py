@@ -425,6 +425,34 @@ def test_requested_volume_fraction_is_the_expected_fiber_volume():
     assert want > 1.2 * mean_fiber
 
 
+@pytest.mark.parametrize("corr", [0.5, 10.0, 1000.0])
+@pytest.mark.parametrize("dist", ["gamma", "lognormal"])
+def test_requested_volume_fraction_of_per_point_radii(dist, corr):
+    """A ``per_point`` chain steps ``r_i / 2``, so its balls are fewer where they are large: its tube lies between
+    ``pi l E[r^2]`` (radii correlated along the chain) and ``pi l E[r^3] / E[r]`` (uncorrelated; 1 + 2 cv^2 more
+    for gamma radii, 10.6 % at cv 0.23). The requested figure of a fiber count agrees with the volume of 3000
+    chains the walk draws on its own streams to their sampling error, and goes between the two bounds."""
+    from engine import distributions
+    from engine.config import Config
+    from engine.randomwalk import random_walk
+    from engine.report import requested
+
+    spec = {"dist": dist, "mean": 1.3, "sd": 0.3}
+    cfg = Config({"seed": 5, "window": {"size": 150.0},
+                  "fibers": {"count": 3000, "length": 35.0, "radius": spec, "radius_mode": "per_point",
+                             "radius_correlation": corr}})
+    want = requested(cfg)["volume_fraction"]
+    got = analytic_volume_fraction(random_walk(cfg))
+    assert abs(got / want - 1.0) < 0.03  # two samples of 2000 and 3000 chains: 1.4 % sd where each has one radius
+    r1, r2, r3 = (distributions.moment(spec, k) for k in (1, 2, 3))
+    low, high = (3000 * (math.pi * v * 35.0 + 4 / 3 * math.pi * r3) / 150.0**3 for v in (r2, r3 / r1))
+    assert 0.99 * low < want < 1.01 * high
+    if corr == 1000.0:
+        assert want < low + 0.5 * (high - low)
+    if corr == 0.5:
+        assert want > low + 0.5 * (high - low)
+
+
 def test_fiber_volume_is_the_spherocylinder_for_one_radius_and_the_tube_for_varying_radii():
     """SPEC 2.2's spherocylinder for a fiber of one radius (the same bits as pi r^2 l + 4/3 pi r^3 of the mean
     radius), and for a straight chain whose radius grows linearly the frustum's closed form plus its end caps,

@@ -256,3 +256,5 @@ def test_straight_fibers_beyond_the_random_rod_limit_are_told_so():
     assert "Philipse" in text and "has 7.0" in text and "about 0.23" in text
     for other in ({**q, "kappa2": 50.0}, {**q, "beta": 0.1}, {**q, "volume_fraction": 0.2}):
         assert "Philipse" not in structure_advice(structure(walk, now, other), other), other
+    semi = {**q, "length": 100.0, "radius": 1.5, "kappa2": 300.0, "volume_fraction": 0.5}  # 133 steps: it bends
+    assert "Philipse" not in structure_advice(structure(walk, now, semi), semi)

@@ -155,8 +155,8 @@ def _fiber_lengths_radii(cfg: Config, rngs: list[np.random.Generator],
     """Per-fiber length and (mean) radius, and so the fiber count.
 
     With ``volume_fraction``, fibers are added until the spherocylinders of the chains the walk builds
-    (:func:`counted_length`, SPEC 2.2's polyline length) reach ``volume_fraction * |W|``. With ``volume_fraction``, it stops (ConfigError, see :func:`check_ball_count`) as soon as the fibers drawn
-    so far need more balls than ``limit`` allows.
+    (:func:`counted_length`, SPEC 2.2's polyline length) reach ``volume_fraction * |W|``; it stops (ConfigError,
+    see :func:`check_ball_count`) as soon as the fibers drawn so far need more balls than ``limit`` allows.
     """
     fib = cfg.fibers
     mode = fib.radius_mode

@@ -45,6 +45,23 @@ def requested(cfg: Config) -> dict:
     }
 
 
+DENSEST_PACKING = math.pi / (2.0 * math.sqrt(3.0))  # parallel cylinders in a hexagonal array: 0.9069
+UNION_SHARE = 47.0 / 48.0  # of a long chain's spherocylinder, its balls' union (balls r/2 apart)
+
+
+def density_warning(cfg: Config) -> str:
+    """A warning for a request no hardcore packing can hold, or empty: fibers whose balls' union (about 47/48 of
+    the spherocylinder volume the request counts) would fill more of the window than the densest packing of
+    parallel cylinders, ``pi / (2 sqrt 3)`` = 90.7 %. The key named is the one that asked for it."""
+    vq = requested(cfg)["volume_fraction"]
+    if not vq * UNION_SHARE > DENSEST_PACKING:
+        return ""
+    key = "fibers.volume_fraction" if cfg.fibers.volume_fraction is not None else "fibers.count"
+    return (f"{key} = {cfg.get(key)} asks for {100.0 * vq:.1f} % of the window, more than any hardcore packing holds "
+            f"(the densest, parallel cylinders in a hexagonal array, fills {100.0 * DENSEST_PACKING:.1f} %): "
+            "the packing will end with overlaps")
+
+
 def contact_distance(cfg: Config, system) -> float:
     """``analysis.contact_distance``, or 5 % of the mean radius when it is not set."""
     d = cfg.get("analysis.contact_distance")

@@ -6,6 +6,7 @@ A packing that did not converge (or whose overlap stayed too large) exits with 3
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from fiberstudio.commands.common import UsageError, add_config_arguments, config_from_args, print_report, set_threads
@@ -68,5 +69,9 @@ def _pack(args: argparse.Namespace, cfg: Any, exports: tuple[str, ...], observer
         raise UsageError("out", "give an output folder with -o OUT")
     if cfg is None:
         cfg = config_from_args(args)
+    from engine.report import density_warning
+
+    if warning := density_warning(cfg):
+        print(f"warning: {warning}", file=sys.stderr)
     return run_pack(cfg, args.out, quiet=args.quiet, checkpoint_every=args.checkpoint_every or 0,
                     snapshot=not args.no_snapshot, exports=exports, observers=observers, contacts=args.contacts)

@@ -365,3 +365,24 @@ def test_pack_schedule_by_name_or_file(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and all(w in err[0] for w in words), err
     assert not (tmp_path / "x").exists() or not (tmp_path / "x" / "state.npz").exists()
+
+
+def test_a_request_no_hardcore_packing_holds_is_warned_before_the_run(tmp_path, capsys):
+    """Above the densest packing of parallel cylinders (pi / (2 sqrt 3) = 90.7 %, of the balls' union) no packing
+    can become hardcore: pack says so on stderr, naming the key and value, before it packs; 0.9 (88 % of union)
+    is not warned. With a fiber count, the count is named."""
+    from engine.config import Config
+    from engine.report import density_warning
+    from fiberstudio.cli import main
+
+    (tmp_path / "c.toml").write_text(GOOD + "[packing]\nmax_steps = 3\n", encoding="utf-8")
+    code = main(["pack", str(tmp_path / "c.toml"), "-o", str(tmp_path / "a"), "--quiet", "--no-snapshot",
+                 "--set", "fibers.volume_fraction=0.95"])
+    cap = capsys.readouterr()
+    assert code != 0 and report(tmp_path, "a")["status"] != "converged"
+    warned = [line for line in cap.err.splitlines() if line.startswith("warning:")]
+    assert len(warned) == 1 and "fibers.volume_fraction = 0.95" in warned[0] and "90.7 %" in warned[0]
+    ok = Config({"window": {"size": 20.0}, "fibers": {"volume_fraction": 0.9, "length": 8.0, "radius": 1.5}})
+    assert density_warning(ok) == ""
+    many = Config({"window": {"size": 20.0}, "fibers": {"count": 400, "length": 8.0, "radius": 1.5}})
+    assert "fibers.count = 400" in density_warning(many)

@@ -19,6 +19,7 @@ its error line ``error_<k>``; the seed button is ``newSeedButton``, the distribu
 
 from __future__ import annotations
 
+import html
 import math
 import random
 from typing import Any
@@ -588,8 +589,13 @@ class ParamPanel(QtWidgets.QWidget):
             q = requested(cfg)
             fib = cfg.fibers
             count = f"{fib.count} fibers" if fib.count is not None else f"fibers up to {q['volume_fraction']:.1%}"
-            self.summary.setText(f"{count}, requested volume fraction {q['volume_fraction']:.2%}, "
-                                 f"aspect ratio {(2 * q['radius'] + q['length']) / (2 * q['radius']):.3g}")
+            text = (f"{count}, requested volume fraction {q['volume_fraction']:.2%}, "
+                    f"aspect ratio {(2 * q['radius'] + q['length']) / (2 * q['radius']):.3g}")
+            from engine.report import density_warning
+
+            if warning := density_warning(cfg):  # what `fiberstudio pack` warns of before packing
+                text += f"<br><span style='color:#c62828'>{html.escape(warning)}</span>"
+            self.summary.setText(text)
         except Exception:  # a summary is a courtesy
             self.summary.setText("")
 

@@ -75,3 +75,19 @@ def test_the_panel_shows_the_structure_kept_until_a_new_system(win, qtbot):
     win.act["reset"].trigger()
     qtbot.waitUntil(lambda: win.view.gen != gen, timeout=WAIT)
     qtbot.waitUntil(lambda: not shown.isVisible(), timeout=WAIT)
+
+
+@gui_test
+def test_the_panel_warns_of_a_request_no_hardcore_packing_holds(win, qtbot):
+    """The parameter panel's summary shows `fiberstudio pack`'s warning (`engine.report.density_warning`) for a
+    volume fraction above the densest packing of cylinders, naming the key, and drops it for one that fits."""
+    from engine.presets import preset
+
+    summary = child(win, "configSummary")
+    cfg = preset("table1-beta1").with_values({"fibers.count": None, **FEW})
+    win.panel.set_config(cfg.with_values({"fibers.volume_fraction": 0.95}))
+    qtbot.waitUntil(lambda: "more than any hardcore packing holds" in summary.text(), timeout=WAIT)
+    assert "fibers.volume_fraction = 0.95" in summary.text() and "90.7 %" in summary.text()
+    win.panel.set_config(cfg.with_values({"fibers.volume_fraction": 0.5}))
+    qtbot.waitUntil(lambda: "requested volume fraction 50.00%" in summary.text(), timeout=WAIT)
+    assert "hardcore" not in summary.text()

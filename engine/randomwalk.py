@@ -269,28 +269,40 @@ class _PointRadii:
             n *= 2
 
 
-EXPECTED_CHAINS = 2000  # chains drawn for the expected per_point fiber volume
+EXPECTED_CHAINS = 2000  # chains drawn for the expected per_point fiber volume ...
+EXPECTED_BALLS = 2_000_000  # ... fewer where they would hold more balls than this in all (at least 200) ...
+EXPECTED_CHAIN_BALLS = 20_000  # ... and a longer chain is drawn this many balls long, its volume scaled up
 EXPECTED_SEED = 20110310  # a fixed stream: the expectation is the model's, not one realization's
 
 
 def expected_point_chain_volume(cfg: Config, n: int = EXPECTED_CHAINS) -> float:
-    """The expected volume (:func:`chain_volume`) of one ``per_point`` fiber of the configuration, from ``n``
+    """The expected volume (:func:`chain_volume`) of one ``per_point`` fiber of the configuration, from up to ``n``
     chains drawn as the walk draws them (lengths from ``fibers.length``, radii by :class:`_PointRadii`) on a
     fixed stream.
 
     A chain steps ``r_i / 2``, so where its radii are large it has fewer balls: its tube lies between
     ``pi l E[r^2]`` (radii correlated along the whole chain) and ``pi l E[r^3] / E[r]`` (uncorrelated), as the
     correlation length ``fibers.radius_correlation`` compares with the fiber. No closed form covers both.
+
+    The draw is bounded: at most ``EXPECTED_BALLS`` balls in all (at least 200 chains), and a length above
+    ``EXPECTED_CHAIN_BALLS`` balls is drawn that long and its volume scaled by the length (a tube that long is
+    proportional to it). Cached per length, radius and correlation: the GUI asks on every summary.
     """
     fib = cfg.fibers
     key = (repr(fib.length), repr(fib.radius), float(fib.radius_correlation), int(n))
-    if key not in _EXPECTED:  # 0.2 s: the GUI asks on every summary and live curve update
+    if key not in _EXPECTED:
         rng = np.random.default_rng(EXPECTED_SEED)
         draw = _PointRadii(cfg, rng, (2**62, "the expectation"))
-        lengths = distributions.sample(fib.length, rng, n)
+        per_chain = 2.0 * distributions.mean(fib.length) / draw.rmean + 1.0
+        n = int(min(n, max(200.0, EXPECTED_BALLS / per_chain)))
+        cap = 0.5 * EXPECTED_CHAIN_BALLS * draw.rmean
+        total = 0.0
+        for length in distributions.sample(fib.length, rng, n):
+            drawn = min(float(length), cap)
+            total += chain_volume(draw.chain(drawn)) * (float(length) / drawn if length > drawn else 1.0)
         if len(_EXPECTED) > 64:
             _EXPECTED.clear()
-        _EXPECTED[key] = float(np.mean([chain_volume(draw.chain(float(length))) for length in lengths]))
+        _EXPECTED[key] = total / n
     return _EXPECTED[key]
 
 

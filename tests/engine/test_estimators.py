@@ -503,3 +503,21 @@ def test_the_walk_holds_the_requested_volume_fraction_in_every_radius_mode(mode,
     pk = Packer(s, cfg)
     assert Runner(pk).run() == "converged"
     assert abs(voxel_volume_fraction(pk.system) - 0.3) <= 0.01
+
+
+def test_requested_volume_fraction_of_long_per_point_fibers_is_bounded_and_scales():
+    """Chains longer than the expectation draws (20,000 balls) are drawn that long and scaled by their length: for
+    fibers 1500 correlation lengths long the requested figure agrees with the tube of the walk's own 30 chains
+    (30,000 balls each), and ten times the length is ten times the figure."""
+    from engine.config import Config
+    from engine.randomwalk import random_walk
+    from engine.report import requested
+
+    spec = {"dist": "gamma", "mean": 1.3, "sd": 0.3}
+    cfg = Config({"seed": 6, "window": {"size": 1000.0},
+                  "fibers": {"count": 30, "length": 2e4, "radius": spec, "radius_mode": "per_point"}})
+    want = requested(cfg)["volume_fraction"]
+    got = analytic_volume_fraction(random_walk(cfg))
+    assert abs(got / want - 1.0) < 0.01
+    longer = requested(cfg.with_values({"fibers.length": 2e5}))["volume_fraction"]
+    assert longer / want == pytest.approx(10.0, rel=0.01)

@@ -163,6 +163,16 @@ def print_report(rep: dict, out: Any) -> None:
                                                           for r in ran))
     if rep.get("status_reason"):
         print(f"reason: {rep['status_reason']}")
+    if rep["status"] == "not_converged":
+        from engine.report import DENSEST_PACKING, UNION_SHARE
+
+        vq = (rep.get("requested") or {}).get("volume_fraction")
+        if vq is not None and vq * UNION_SHARE > DENSEST_PACKING:
+            print("hint: no hardcore packing holds this request (see the warning before the run): a lower "
+                  "fibers.volume_fraction or fewer fibers")
+        else:
+            print(f"hint: the step budget ran out after {rep['steps']} steps with overlaps left: a larger "
+                  "packing.max_steps (--set packing.max_steps=N) gives the schedule's rounds more steps")
     if rep["status"] == "overlap_too_large":
         # the paper's stop limit counts fibers, not overlapping balls: dilute or short-fiber systems meet it early
         hint = ("; packing.schedule = \"auto\" (the default) goes on with pushes that resolve them"

@@ -382,6 +382,11 @@ def test_a_request_no_hardcore_packing_holds_is_warned_before_the_run(tmp_path, 
     assert code != 0 and report(tmp_path, "a")["status"] != "converged"
     warned = [line for line in cap.err.splitlines() if line.startswith("warning:")]
     assert len(warned) == 1 and "fibers.volume_fraction = 0.95" in warned[0] and "90.7 %" in warned[0]
+    assert "hint: no hardcore packing holds this request" in cap.out
+    code = main(["pack", str(tmp_path / "c.toml"), "-o", str(tmp_path / "b"), "--quiet", "--no-snapshot"])
+    cap = capsys.readouterr()
+    assert code != 0 and report(tmp_path, "b")["status"] == "not_converged" and "warning:" not in cap.err
+    assert "hint: the step budget ran out after 3 steps" in cap.out and "packing.max_steps" in cap.out
     ok = Config({"window": {"size": 20.0}, "fibers": {"volume_fraction": 0.9, "length": 8.0, "radius": 1.5}})
     assert density_warning(ok) == ""
     many = Config({"window": {"size": 20.0}, "fibers": {"count": 400, "length": 8.0, "radius": 1.5}})

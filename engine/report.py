@@ -52,8 +52,15 @@ UNION_SHARE = 47.0 / 48.0  # of a long chain's spherocylinder, its balls' union 
 def density_warning(cfg: Config) -> str:
     """A warning for a request no hardcore packing can hold, or empty: fibers whose balls' union (about 47/48 of
     the spherocylinder volume the request counts) would fill more of the window than the densest packing of
-    parallel cylinders, ``pi / (2 sqrt 3)`` = 90.7 %. The key named is the one that asked for it."""
-    vq = requested(cfg)["volume_fraction"]
+    parallel cylinders, ``pi / (2 sqrt 3)`` = 90.7 %. The key named is the one that asked for it. Quiet: a
+    configuration whose expectation cannot be taken (an extreme distribution) gets no warning from here."""
+    import numpy as np
+
+    try:
+        with np.errstate(all="ignore"):
+            vq = float(requested(cfg)["volume_fraction"])
+    except (ArithmeticError, ValueError):
+        return ""
     if not vq * UNION_SHARE > DENSEST_PACKING:
         return ""
     key = "fibers.volume_fraction" if cfg.fibers.volume_fraction is not None else "fibers.count"

@@ -69,9 +69,6 @@ def _pack(args: argparse.Namespace, cfg: Any, exports: tuple[str, ...], observer
         raise UsageError("out", "give an output folder with -o OUT")
     if cfg is None:
         cfg = config_from_args(args)
-    from engine.report import density_warning
-
-    if warning := density_warning(cfg):
-        print(f"warning: {warning}", file=sys.stderr)
     return run_pack(cfg, args.out, quiet=args.quiet, checkpoint_every=args.checkpoint_every or 0,
-                    snapshot=not args.no_snapshot, exports=exports, observers=observers, contacts=args.contacts)
+                    snapshot=not args.no_snapshot, exports=exports, observers=observers, contacts=args.contacts,
+                    warn=lambda text: print(f"warning: {text}", file=sys.stderr))

@@ -26,7 +26,7 @@ from engine.errors import ConfigError, StateError
 from engine.files import remove_stale_temporaries, write_json
 from engine.packer import Packer
 from engine.randomwalk import random_walk
-from engine.report import build_report, write_history_csv
+from engine.report import build_report, density_warning, write_history_csv
 from engine.runner import Observer, Runner
 from engine.schedule import schedule_of
 from engine.status import Status
@@ -236,7 +236,7 @@ def _check_resume_config(cfg: Config, ck: Path) -> None:
 def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpoint_every: int = 0,
              resume: bool = False, snapshot: bool = True, exports: tuple[str, ...] = (),
              on_step: Callable | None = None, observers: Sequence[Observer] = (),
-             contacts: str | Path | None = None) -> PackResult:
+             contacts: str | Path | None = None, warn: Callable[[str], None] | None = None) -> PackResult:
     """Generate (or resume), pack, finish and write every output.
 
     Parameters
@@ -263,6 +263,9 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
     contacts : path, optional
         Also write the contacts CSV there (`engine.contacts.write_contacts_csv`: one row per contact at
         ``analysis.contact_distance``); checked before the random walk.
+    warn : callable, optional
+        Told, once the random walk of a fresh run succeeded and before it is packed, of a request no hardcore
+        packing holds (`engine.report.density_warning`).
     """
     outp = Path(out)
     if resume and not (outp / "config.toml").exists():  # before creating anything
@@ -274,14 +277,15 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
     try:
         return _run_pack_locked(cfg, outp, quiet=quiet, checkpoint_every=checkpoint_every, resume=resume,
                                 snapshot=snapshot, exports=exports, on_step=on_step, observers=observers,
-                                contacts=contacts)
+                                contacts=contacts, warn=warn)
     finally:
         lock.release()
 
 
 def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_every: int, resume: bool,
                      snapshot: bool, exports: tuple[str, ...], on_step: Callable | None,
-                     observers: Sequence[Observer] = (), contacts: str | Path | None = None) -> PackResult:
+                     observers: Sequence[Observer] = (), contacts: str | Path | None = None,
+                     warn: Callable[[str], None] | None = None) -> PackResult:
     """The body of :func:`run_pack`, run while ``outp`` is locked."""
     t_start = time.perf_counter()
     # nothing in OUT is touched before every output is known to be writable, and (for a fresh run) before
@@ -304,6 +308,8 @@ def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_
         schedule_of(cfg)  # an unknown schedule is refused before the random walk
         system = random_walk(cfg)
         runner = Runner(Packer(system, cfg))
+        if warn is not None and (text := density_warning(cfg)):
+            warn(text)
         ck = outp / CHECKPOINT
         # never resume a new config from an old run's checkpoint
         _write(ck, lambda: ck.unlink(missing_ok=True))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -329,7 +330,8 @@ def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str
     Returns
     -------
     Result
-        Whatever the status; a failed end step is in ``report["error"]``.
+        Whatever the status; a failed end step is in ``report["error"]``. A request no hardcore packing holds
+        is warned of (``UserWarning``, `engine.report.density_warning`) before it is packed.
     """
     from engine import tuning
     from fiberstudio.jobs.pack import pack_config
@@ -341,6 +343,10 @@ def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str
     if seed is not None:
         values["seed"] = seed
     c = c.with_values(values)
+    from engine.report import density_warning
+
+    if text := density_warning(c):  # what `fiberstudio pack` warns of
+        warnings.warn(text, UserWarning, stacklevel=2)
     with tuning.threads(threads):
         packed = pack_config(c, quiet=not progress)
     return Result(packed.runner, packed.report, packed.error)

@@ -247,3 +247,17 @@ def test_sweep_runs_in_process_and_each_run_is_a_pack_folder(fs, tmp_path):
     with pytest.raises(fs.ConfigError) as e:
         fs.sweep({**spec, "grid": {"orientation.nope": [1]}}, tmp_path / "bad")
     assert e.value.key == "orientation.nope"
+
+
+def test_pack_warns_of_a_request_no_hardcore_packing_holds(fs, small):
+    """``fs.pack`` warns (UserWarning) as ``fiberstudio pack`` does, before packing, and not for a request that
+    fits."""
+    with pytest.warns(UserWarning, match=r"fibers.volume_fraction = 0.95 .* 90.7 %"):
+        res = fs.pack(small.with_values({"fibers.count": None, "fibers.volume_fraction": 0.95,
+                                         "packing.max_steps": 2}), progress=False)
+    assert res.report["status"] != "converged"
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        fs.pack(small.with_values({"packing.max_steps": 2}), progress=False)

@@ -8,6 +8,7 @@ decision alone (requested by `tests.gui.marks.GUI_MARKS`).
 
 from __future__ import annotations
 
+import gc
 import os
 
 import pytest
@@ -34,11 +35,39 @@ def win(qtbot, monkeypatch):
     assert not w.worker.alive
 
 
+def collect_qt_garbage() -> None:
+    """Delete what earlier tests left of their windows, here on the main thread while no other thread runs:
+    the Qt objects deleteLater scheduled, then Python's cyclic garbage (with the Qt objects it owns).
+
+    Left to a collection that runs in whichever thread allocates, a packing worker's thread freed an earlier
+    window's Qt objects: ``~QObject`` there held an object lock and waited for the GIL, while the main thread held
+    the GIL and waited for that lock in a deletion shiboken had passed to it. The suite hung.
+    """
+    try:
+        from PySide6 import QtCore, QtWidgets
+    except ImportError:  # no GUI stack: nothing of Qt's to free
+        QtWidgets = None
+    if QtWidgets is not None and QtWidgets.QApplication.instance() is not None:
+        QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    gc.collect()
+
+
+@pytest.fixture(autouse=True)
+def _collect_after_each_test():
+    """Every GUI test's leftovers are freed on the main thread as it ends (:func:`collect_qt_garbage`)."""
+    yield
+    if HAVE_DISPLAY:
+        collect_qt_garbage()
+
+
 @pytest.fixture
 def worker():
-    """A started `fiberstudio.gui.worker.PackWorker` without a window (one thread, short chunks, no warm-up)."""
+    """A started `fiberstudio.gui.worker.PackWorker` without a window (one thread, short chunks, no warm-up),
+    started once the earlier tests' Qt garbage is freed on the main thread (:func:`collect_qt_garbage`)."""
     from fiberstudio.gui.worker import PackWorker
 
+    if HAVE_DISPLAY:
+        collect_qt_garbage()
     w = PackWorker(chunk_seconds=0.02, threads=1)
     w.nice = 0
     w.start(warmup=False)

@@ -62,6 +62,7 @@ class RunSettings:
 
     def __init__(self) -> None:
         self.gc_paused = False  # automatic collection off while the kernels load (the warm-up)
+        self.gc_gui = False  # automatic collection off for good: the GUI thread collects (collect_due)
         self.gc_froze = False  # objects were frozen (gc.freeze), undone at release
         self.switch_interval: float | None = None  # Python's own while a run has it shortened
         self.flash_ms: int | None = None  # the cursor flash time while a run has it steady
@@ -122,9 +123,40 @@ class RunSettings:
 
     def settle_gc(self) -> None:
         """Once the kernels are ready: freeze the objects of the start (modules, kernels, Qt and VTK
-        wrappers, all as long-lived as the app) and turn automatic collection back on."""
+        wrappers, all as long-lived as the app), and from then on collect in the GUI thread only
+        (:meth:`collect_in_gui_thread`)."""
         self.freeze_gc()
-        self.resume_gc()
+        self.collect_in_gui_thread()
+
+    def collect_in_gui_thread(self) -> None:
+        """Keep automatic collection off while the window lives; the window's timer calls :meth:`collect_due`.
+
+        An automatic collection runs in whichever thread allocates: on the packing worker's thread it may free
+        Qt objects (a dropped dialog's, a replaced curve's), and ``~QObject`` there takes an object lock and
+        waits for the GIL while the GUI thread, holding the GIL, may wait for that lock: a hang, seen in the GUI
+        tests. Collected from the GUI thread, Qt objects are freed where they live (pyqtgraph's
+        ``GarbageCollector`` does the same for its apps).
+        """
+        if gc.isenabled():
+            gc.disable()
+        self.gc_paused = False  # superseded: release() turns automatic collection back on
+        self.gc_gui = True
+
+    def collect_due(self) -> int:
+        """Collect the generation whose count is over its threshold, as the automatic collector would (a
+        younger one's too), here in the calling (GUI) thread; the generation collected, or -1 for none."""
+        if not self.gc_gui:
+            return -1
+        counts, limits = gc.get_count(), gc.get_threshold()
+        due = -1
+        for g in range(3):
+            if counts[g] > limits[g]:
+                due = g
+            else:
+                break
+        if due >= 0:
+            gc.collect(due)
+        return due
 
     def resume_gc(self) -> None:
         """Turn automatic collection back on if :meth:`pause_gc` turned it off."""
@@ -145,6 +177,10 @@ class RunSettings:
         """Undo everything (the window closes): the app's objects go back to the collector as it ends."""
         self.steady_cursor(False)
         self.share_gil(False, 0.0)
+        if self.gc_gui:  # what the window leaves is freed here, on the GUI thread, before collection is automatic
+            gc.collect()
+            gc.enable()
+            self.gc_gui = False
         self.resume_gc()
         if self.gc_froze:
             gc.unfreeze()

@@ -208,6 +208,8 @@ class MainWindow(QtWidgets.QMainWindow):
         # while a run goes on)
         if not drew and clock.plots_due(self.model.running, time.perf_counter(), PLOT_SECONDS):
             self._flush_plots()
+        if not drew:  # Python's collection runs here, in the GUI thread (RunSettings.collect_in_gui_thread)
+            self.settings.collect_due()
 
     def _draw(self, snap: Any, now: float) -> None:
         """Show a new snapshot: the scene, and (a few times a second while running) the status bar."""

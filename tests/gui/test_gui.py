@@ -552,12 +552,13 @@ def test_run_settings_hold_only_while_a_run_goes_on(win, qtbot):
     assert sys.getswitchinterval() == interval
     # nothing handed back (a frozen object that dies leaves the count): no full walk over them after the run
     assert gc.get_freeze_count() > 0.9 * frozen_run
-    assert gc.isenabled()
+    assert not gc.isenabled() and win.settings.gc_gui  # collected by the GUI thread (collect_due), run or not
 
 
 def test_collection_waits_for_the_kernels_and_the_start_stays_frozen(qtbot, monkeypatch):
-    """Automatic collection is off while the kernels load (a full collection there held the GIL for 0.2 s), on
-    again once they are ready, with the objects of the start frozen; shutdown hands them back."""
+    """Automatic collection is off while the kernels load (a full collection there held the GIL for 0.2 s), then
+    the GUI thread collects, with the objects of the start frozen; shutdown hands them back and turns automatic
+    collection on again."""
     import gc
     import time
 
@@ -572,7 +573,7 @@ def test_collection_waits_for_the_kernels_and_the_start_stays_frozen(qtbot, monk
         assert not w.worker.ready
         assert not gc.isenabled()
         qtbot.waitUntil(lambda: w.worker.ready and w._gc_froze, timeout=WAIT)
-        assert gc.isenabled()
+        assert not gc.isenabled() and w.settings.gc_gui
         assert gc.get_freeze_count() > 0
     finally:
         w.shutdown()
@@ -596,10 +597,43 @@ def test_a_failed_warm_up_still_ends_the_warm_up_settings(qtbot, monkeypatch):
     try:
         qtbot.waitUntil(lambda: w.last_error is not None, timeout=WAIT)
         assert "no kernels today" in w.last_error
-        assert gc.isenabled() and w._gc_froze
+        assert not gc.isenabled() and w.settings.gc_gui and w._gc_froze
         assert sys.getswitchinterval() != window_mod.RUN_SWITCH_INTERVAL
     finally:
         w.shutdown()
+
+
+def test_garbage_made_on_another_thread_is_collected_on_the_gui_thread(win, qtbot):
+    """Cyclic garbage is collected by the GUI thread's timer, not by whichever thread allocates: a thread that
+    allocates far past the collector's thresholds (as the packing worker does) collects nothing, and the
+    cycle's finalizer then runs on the GUI thread. With automatic collection it ran on the allocating thread,
+    where freeing Qt objects can deadlock against the GUI thread."""
+    import gc
+    import threading
+
+    qtbot.waitUntil(lambda: win.worker.ready and win.settings.gc_gui, timeout=WAIT)
+    ran_on: list[int] = []
+
+    class Cycle:
+        def __init__(self) -> None:
+            self.me = self
+
+        def __del__(self) -> None:
+            ran_on.append(threading.get_ident())
+
+    kept: list = []
+
+    def churn() -> None:
+        Cycle()
+        kept.extend([i] for i in range(20 * gc.get_threshold()[0]))  # live objects: gen-0 counts past the threshold
+
+    t = threading.Thread(target=churn)
+    t.start()
+    t.join()
+    assert ran_on == []
+    qtbot.waitUntil(lambda: ran_on != [], timeout=WAIT)
+    assert ran_on == [threading.main_thread().ident]
+    kept.clear()
 
 
 def test_replaced_systems_are_freed(win, qtbot):

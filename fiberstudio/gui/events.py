@@ -166,7 +166,8 @@ class RunStarted(WorkerEvent):
 class RunStopped(WorkerEvent):
     """A run stopped. ``failure`` is set for :attr:`StopReason.NUMERICAL_ERROR` (``detail``: the engine's words).
 
-    ``max_steps`` is the packer's ``packing.max_steps`` at the stop (the not-converged dialog names it).
+    ``max_steps`` is the packer's ``packing.max_steps`` at the stop (the not-converged dialog names it), and
+    ``warning`` `engine.report.density_warning` of its configuration, for a request no hardcore packing holds.
     """
 
     name: ClassVar[str] = "run_stopped"
@@ -177,6 +178,7 @@ class RunStopped(WorkerEvent):
     detail: str = ""  #: the packer's ``status_reason`` (why a step failed), for the user
     failure: FailureKind | None = None
     max_steps: int | None = None
+    warning: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -492,8 +492,13 @@ class PackWorker:
             max_steps = int(pk.config.get("packing.max_steps")) if pk else None
         except (TypeError, ValueError, KeyError):
             max_steps = None
+        warning = ""
+        if reason is StopReason.NOT_CONVERGED and pk is not None:
+            from engine.report import density_warning
+
+            warning = density_warning(pk.config)
         return RunStopped(reason=reason, status=str(status), step=pk.step_count if pk else 0, kind=self._run_kind,
-                          detail=detail, max_steps=max_steps,
+                          detail=detail, max_steps=max_steps, warning=warning,
                           failure=classify_failure(detail) if reason is StopReason.NUMERICAL_ERROR else None)
 
     def _chunk(self) -> None:

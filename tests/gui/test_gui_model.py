@@ -120,6 +120,26 @@ def test_not_converged_asks_for_more_steps_with_the_step_in_the_text():
     assert "Nothing is lost" in d.text
 
 
+def test_not_converged_on_a_request_no_packing_holds_says_more_steps_will_not_help(worker):
+    """The worker's RunStopped carries `engine.report.density_warning` of the packer's configuration, and the
+    dialog then names the request and asks for fewer fibers instead of more steps."""
+    from engine.presets import preset
+
+    cfg = preset("table1-beta1").with_values({"fibers.count": None, "fibers.volume_fraction": 0.95,
+                                              "window.size": [30, 30, 30], "fibers.length": 10.0,
+                                              "fibers.radius": 2.0, "packing.max_steps": 3,
+                                              "estimators.every": 0})
+    worker.submit(Command.GENERATE, cfg)
+    worker.submit(Command.RUN)
+    ev = _events(worker, lambda e: isinstance(e, RunStopped))[-1]
+    assert ev.reason is StopReason.NOT_CONVERGED and "fibers.volume_fraction = 0.95" in ev.warning
+    m = AppModel(has_system=True, running=True)
+    (d,) = dialogs(m.apply(ev))
+    assert "90.7 %" in d.text and "More steps will not help" in d.text and "Raise packing.max_steps" not in d.text
+    (d,) = dialogs(m.apply(stopped(StopReason.NOT_CONVERGED, step=3, max_steps=3, status="not_converged")))
+    assert "Raise packing.max_steps" in d.text and "will not help" not in d.text
+
+
 def test_a_numerical_error_is_told_by_its_kind_never_by_its_words():
     m = AppModel(has_system=True)
     # a diverging packing: the engine's reason, whatever its words

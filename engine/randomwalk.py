@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit, prange
@@ -231,9 +232,12 @@ class _PointRadii:
     one chain's draw needed more than ``limit`` balls (its next, doubled draw would exceed twice the limit).
     """
 
-    def __init__(self, cfg: Config, rng: np.random.Generator, limit: tuple[int, str] | int | None = None) -> None:
+    def __init__(self, cfg: Config, rng: np.random.Generator, limit: tuple[int, str] | int | None = None,
+                 quantile: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.spec = cfg.fibers.radius
         self.rmean = distributions.mean(self.spec)
+        # the radius of a Gaussian value e of the copula: ppf(ndtr(e)), or a faster stand-in for an expectation
+        self.quantile = quantile or (lambda e: distributions.ppf(self.spec, special.ndtr(e)))
         self.a = math.exp(-0.5 / cfg.fibers.radius_correlation)  # step r/2 over correlation length c * r
         self.rng = rng
         self.lim, self.text = _as_limit(limit)
@@ -247,7 +251,7 @@ class _PointRadii:
             xi = rng.standard_normal(n)
             xi[0] /= math.sqrt(1.0 - a * a)  # stationary start
             e = ar1_filter(xi, a, math.sqrt(1.0 - a * a))
-            r = distributions.ppf(self.spec, special.ndtr(e))
+            r = self.quantile(e)
             steps = np.cumsum(r[1:] * 0.5)
             # number of steps: the count k whose polyline length is closest to l
             k = int(np.searchsorted(steps - r[1:] * 0.25, length, side="left"))
@@ -272,57 +276,21 @@ class _PointRadii:
 EXPECTED_CHAINS = 2000  # chains drawn for the expected per_point fiber volume ...
 EXPECTED_BALLS = 2_000_000  # ... fewer where they would hold more balls than this in all (at least 200) ...
 EXPECTED_CHAIN_BALLS = 20_000  # ... and a longer chain is drawn this many balls long, its volume scaled up
-EXPECTED_BLOCK = 128  # chains drawn at once (rows of one array)
 EXPECTED_SEED = 20110310  # a fixed stream: the expectation is the model's, not one realization's
 
 
-@njit(nogil=True, cache=True)
-def _ar1_rows(xi: np.ndarray, a: float, c: float) -> None:
-    """:func:`ar1_filter` along each row of ``xi``, in place."""
-    for i in range(xi.shape[0]):
-        prev = 0.0
-        for n in range(xi.shape[1]):
-            prev = a * prev + c * xi[i, n]
-            xi[i, n] = prev
-
-
-def _ppf_table(spec) -> tuple[np.ndarray, np.ndarray]:
-    """The copula's radius as a function of its Gaussian value ``e``, ``ppf(ndtr(e))``, on 8193 points of
-    [-8.5, 8.5] (linear between them: a relative error near 1e-6, far below an expectation's sampling error;
-    scipy's gamma quantile costs microseconds a value)."""
+def _tabulated_quantile(spec) -> Callable[[np.ndarray], np.ndarray]:
+    """``ppf(ndtr(e))`` of the copula, interpolated on 8193 points of [-8.5, 8.5] (a relative error near 1e-6,
+    far below an expectation's sampling error; scipy's gamma quantile costs microseconds a value)."""
     grid = np.linspace(-8.5, 8.5, 8193)
-    return grid, distributions.ppf(spec, special.ndtr(grid))
-
-
-def _point_chain_volumes(cfg: Config, lengths: np.ndarray, rng: np.random.Generator, rmean: float,
-                         table: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """:func:`chain_volume` of ``per_point`` chains of the given lengths, drawn as :class:`_PointRadii` draws them
-    (its stationary AR(1) copula and its choice of the ball count; the quantile from :func:`_ppf_table`), a block
-    of chains per array. A chain whose draw was too short for its length is drawn again by :class:`_PointRadii`.
-    ``rmean`` is the radius distribution's mean and ``table`` its :func:`_ppf_table` (made once per expectation)."""
-    a = math.exp(-0.5 / cfg.fibers.radius_correlation)
-    c = math.sqrt(1.0 - a * a)
-    m = int(2.0 * float(lengths.max()) / rmean * 2.5) + 8
-    xi = rng.standard_normal((len(lengths), m))
-    xi[:, 0] /= c  # stationary start
-    _ar1_rows(xi, a, c)
-    r = np.interp(xi, *table)
-    steps = np.cumsum(0.5 * r[:, 1:], axis=1)
-    k = np.sum(steps - 0.25 * r[:, 1:] < lengths[:, None], axis=1)  # searchsorted(..., side="left") per row
-    r2 = r * r
-    seg = 0.5 * (r2[:, :-1] + r2[:, 1:]) * (0.5 * r[:, 1:])
-    seg[np.arange(m - 1)[None, :] >= k[:, None]] = 0.0
-    rows = np.arange(len(lengths))
-    out = math.pi * seg.sum(axis=1) + 2.0 / 3.0 * math.pi * (r[:, 0] ** 3 + r[rows, np.minimum(k, m - 1)] ** 3)
-    for i in np.flatnonzero(k >= m - 1):
-        out[i] = chain_volume(_PointRadii(cfg, rng, (2**62, "the expectation")).chain(float(lengths[i])))
-    return out
+    table = distributions.ppf(spec, special.ndtr(grid))
+    return lambda e: np.interp(e, grid, table)
 
 
 def expected_point_chain_volume(cfg: Config, n: int = EXPECTED_CHAINS) -> float:
     """The expected volume (:func:`chain_volume`) of one ``per_point`` fiber of the configuration, from up to ``n``
-    chains drawn as the walk draws them (lengths from ``fibers.length``, radii as :class:`_PointRadii` draws them)
-    on a fixed stream.
+    chains drawn as the walk draws them (lengths from ``fibers.length``, radii by :class:`_PointRadii`, with the
+    quantile tabulated) on a fixed stream.
 
     A chain steps ``r_i / 2``, so where its radii are large it has fewer balls: its tube lies between
     ``pi l E[r^2]`` (radii correlated along the whole chain) and ``pi l E[r^3] / E[r]`` (uncorrelated), as the
@@ -330,23 +298,20 @@ def expected_point_chain_volume(cfg: Config, n: int = EXPECTED_CHAINS) -> float:
 
     The draw is bounded: at most ``EXPECTED_BALLS`` balls in all (at least 200 chains), and a length above
     ``EXPECTED_CHAIN_BALLS`` balls is drawn that long and its volume scaled by the length (a tube that long is
-    proportional to it). About 20 ms, and cached per length, radius and correlation (the GUI asks on every
+    proportional to it). Cached per length, radius and correlation (the GUI asks on every
     summary).
     """
     fib = cfg.fibers
     key = (repr(fib.length), repr(fib.radius), float(fib.radius_correlation), int(n))
     if key not in _EXPECTED:
         rng = np.random.default_rng(EXPECTED_SEED)
-        rmean = distributions.mean(fib.radius)
-        per_chain = 2.0 * distributions.mean(fib.length) / rmean + 1.0
-        n = int(min(n, max(200.0, EXPECTED_BALLS / per_chain)))
-        lengths = np.sort(distributions.sample(fib.length, rng, n))  # blocks of like lengths
-        drawn = np.minimum(lengths, 0.5 * EXPECTED_CHAIN_BALLS * rmean)
+        draw = _PointRadii(cfg, rng, (2**62, "the expectation"), quantile=_tabulated_quantile(fib.radius))
+        n = int(min(n, max(200.0, EXPECTED_BALLS / (2.0 * distributions.mean(fib.length) / draw.rmean + 1.0))))
+        cap = 0.5 * EXPECTED_CHAIN_BALLS * draw.rmean
         total = 0.0
-        table = _ppf_table(fib.radius)
-        for b in range(0, n, EXPECTED_BLOCK):
-            v = _point_chain_volumes(cfg, drawn[b:b + EXPECTED_BLOCK], rng, rmean, table)
-            total += float(np.sum(v * (lengths[b:b + EXPECTED_BLOCK] / drawn[b:b + EXPECTED_BLOCK])))
+        for length in distributions.sample(fib.length, rng, n):
+            drawn = min(float(length), cap)
+            total += chain_volume(draw.chain(drawn)) * (float(length) / drawn)
         if len(_EXPECTED) > 64:
             _EXPECTED.clear()
         _EXPECTED[key] = total / n

@@ -49,19 +49,24 @@ DENSEST_PACKING = math.pi / (2.0 * math.sqrt(3.0))  # parallel cylinders in a he
 UNION_SHARE = 47.0 / 48.0  # of a long chain's spherocylinder, its balls' union (balls r/2 apart)
 
 
-def density_warning(cfg: Config) -> str:
-    """A warning for a request no hardcore packing can hold, or empty: fibers whose balls' union (about 47/48 of
-    the spherocylinder volume the request counts) would fill more of the window than the densest packing of
-    parallel cylinders, ``pi / (2 sqrt 3)`` = 90.7 %. The key named is the one that asked for it. Quiet: a
-    configuration whose expectation cannot be taken (an extreme distribution) gets no warning from here."""
+def beyond_densest_packing(volume_fraction: float | None) -> bool:
+    """Whether fibers asked for at this (spherocylinder) volume fraction have a balls' union (about 47/48 of it)
+    above the densest packing of parallel cylinders, ``pi / (2 sqrt 3)`` = 90.7 %: no hardcore packing holds it."""
+    return volume_fraction is not None and float(volume_fraction) * UNION_SHARE > DENSEST_PACKING
+
+
+def density_warning(cfg: Config, q: dict | None = None) -> str:
+    """A warning for a request no hardcore packing can hold (:func:`beyond_densest_packing`), or empty. The key
+    named is the one that asked for it. ``q``: the configuration's :func:`requested`, when the caller has it.
+    Quiet: a configuration whose expectation cannot be taken (an extreme distribution) gets no warning from here."""
     import numpy as np
 
     try:
         with np.errstate(all="ignore"):
-            vq = float(requested(cfg)["volume_fraction"])
+            vq = float((q or requested(cfg))["volume_fraction"])
     except (ArithmeticError, ValueError):
         return ""
-    if not vq * UNION_SHARE > DENSEST_PACKING:
+    if not beyond_densest_packing(vq):
         return ""
     key = "fibers.volume_fraction" if cfg.fibers.volume_fraction is not None else "fibers.count"
     return (f"{key} = {cfg.get(key)} asks for {100.0 * vq:.1f} % of the window, more than any hardcore packing holds "

@@ -164,10 +164,9 @@ def print_report(rep: dict, out: Any) -> None:
     if rep.get("status_reason"):
         print(f"reason: {rep['status_reason']}")
     if rep["status"] == "not_converged":
-        from engine.report import DENSEST_PACKING, UNION_SHARE
+        from engine.report import beyond_densest_packing
 
-        vq = (rep.get("requested") or {}).get("volume_fraction")
-        if vq is not None and vq * UNION_SHARE > DENSEST_PACKING:
+        if beyond_densest_packing((rep.get("requested") or {}).get("volume_fraction")):
             print("hint: no hardcore packing holds this request (see the warning before the run): a lower "
                   "fibers.volume_fraction or fewer fibers")
         else:

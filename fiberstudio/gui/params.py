@@ -593,7 +593,7 @@ class ParamPanel(QtWidgets.QWidget):
                     f"aspect ratio {(2 * q['radius'] + q['length']) / (2 * q['radius']):.3g}")
             from engine.report import density_warning
 
-            if warning := density_warning(cfg):  # what `fiberstudio pack` warns of before packing
+            if warning := density_warning(cfg, q):  # what `fiberstudio pack` warns of before packing
                 text += f"<br><span style='color:#c62828'>{html.escape(warning)}</span>"
             self.summary.setText(text)
         except Exception:  # a summary is a courtesy

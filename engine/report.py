@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from engine import distributions
-from engine.bands import BAND_BETA, BAND_BETA_PLANAR, BAND_KAPPA1, BAND_KAPPA2, BAND_VOLUME_FRACTION, ratio
+from engine.bands import BAND_KAPPA1, BAND_KAPPA2, BAND_VOLUME_FRACTION, beta_within, girdle, ratio
 from engine.config import Config
 from engine.contacts import contact_summary, find_contacts, smallest_gap
 from engine.estimators import ESTIMATOR_KEYS, estimate, orientation_tensor
@@ -108,7 +108,7 @@ def structure(initial: dict, final: dict, requested: dict, volume_fraction_reque
     planar = _planar(requested)
     ok = {"kappa1": k1 >= BAND_KAPPA1 or _unmeasured(initial, "kappa1"),
           "kappa2": k2 >= BAND_KAPPA2 or _unmeasured(initial, "kappa2"),
-          "beta": (be >= BAND_BETA_PLANAR if planar else abs(be - 1.0) <= BAND_BETA) or _unmeasured(initial, "beta"),
+          "beta": beta_within(be, planar) or _unmeasured(initial, "beta"),
           "volume_fraction": abs(dvf) <= BAND_VOLUME_FRACTION or not volume_fraction_requested}
     return {"kappa1_ratio": k1, "kappa2_ratio": k2, "beta_ratio": be, "volume_fraction_minus_requested": dvf,
             "counted_volume_fraction_minus_requested": dvc, "within": ok, "within_bands": all(ok.values())}
@@ -122,18 +122,8 @@ def _unmeasured(walk: dict, key: str) -> bool:
 
 
 def _planar(requested: dict) -> bool:
-    """Whether the requested orientation is girdle-like: beta > 1, or a tensor whose distinct eigenvalue (the
-    one farthest from 1/3, ``Config.axis``'s) is below 1/3."""
-    beta = requested.get("beta")
-    if beta is not None:
-        return float(beta) > 1.0
-    t = requested.get("orientation_tensor")
-    if t is None:
-        return False
-    import numpy as np
-
-    w = np.linalg.eigvalsh(np.asarray(t, dtype=np.float64))
-    return bool(w[int(np.argmax(np.abs(w - 1.0 / 3.0)))] < 1.0 / 3.0)
+    """Whether the requested orientation is girdle-like (:func:`engine.bands.girdle`)."""
+    return girdle(requested.get("beta"), requested.get("orientation_tensor"))
 
 
 def _fmt(v: object, scale: float = 1.0, spec: str = ".2f") -> str:

@@ -35,10 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from engine.bands import bending_lost
+from engine.bands import bending_lost, girdle, orientation_lost
 from engine.config import FIELDS
 from engine.errors import ConfigError
-from engine.estimators import kappa_hats
+from engine.estimators import beta_mle, chords, kappa_hats
 from engine.packer import Packer, StepRecord
 from engine.schedule import (
     FLOOR,
@@ -240,13 +240,19 @@ class Runner:
         return self.packer.overlap_now()[0] < self.acceptance_limit()
 
     def structure_lost(self) -> bool:
-        """Whether kappa1-hat or kappa2-hat is now below its band against the random walk's (the first record of
-        the history; :func:`engine.bands.bending_lost`)."""
+        """Whether kappa1-hat or kappa2-hat is now below its band, or beta-hat outside its band, against the
+        random walk's (the first record of the history; :func:`engine.bands.bending_lost`,
+        :func:`engine.bands.orientation_lost`)."""
         pk = self.packer
         if pk.system.n_balls == 0 or not pk.history.records or pk.history.records[0].get("step") != 0:
             return False
+        walk = pk.history.records[0]
         k1, k2 = kappa_hats(pk.system)
-        return bending_lost(pk.history.records[0], {"kappa1": k1, "kappa2": k2})
+        if bending_lost(walk, {"kappa1": k1, "kappa2": k2}):
+            return True
+        cfg = pk.config
+        now = {"beta": beta_mle(chords(pk.system), cfg.axis)}
+        return orientation_lost(walk, now, girdle(cfg.orientation.beta, cfg.orientation.tensor))
 
     # ------------------------------------------------------------------------------------------ running
     def advance(self, max_steps: int | None = None, should_stop: Callable[[], bool] | None = None) -> Status:

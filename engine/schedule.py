@@ -38,7 +38,8 @@ A round
         ``"overlaps_left"``: only if the last round that ran met its stop with the largest overlap at least
         ``max_overlap * r_min`` (the paper's criterion met with overlaps left); ``"structure_lost"``: only if the
         configuration would not pass the acceptance test now and its kappa1-hat or kappa2-hat is below its
-        band against the random walk (``engine.bands.BAND_KAPPA1``, ``BAND_KAPPA2``).
+        band against the random walk (``engine.bands.BAND_KAPPA1``, ``BAND_KAPPA2``), or its beta-hat is
+        outside its band (``engine.bands.orientation_lost``).
     ``restart``
         start the round from the random walk again (centres and radii as generated; the steps run so far
         still count against the budget). The runner keeps the walk's centres for it.
@@ -249,10 +250,10 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # as soon as the largest overlap is below half the acceptance limit (on the realistic suite after 3-52 steps,
 # keeping the shape the paper's round restored). Where balls still rock between neighbours, settle shrinks the cap.
 # Where the paper's round is not accepted and has bent the fibers beyond the structure bands (stiff or short fibers:
-# its first steps kink joints whose walk angles are a few degrees), restart starts again from the random walk with
-# the collective translation (a pushed fiber moves away as a whole) and three times the recover weight, before the
-# same continue, push and settle, within a quarter of the budget (docs/schedules.md has the runs that chose the
-# gain, the weight and the budget).
+# its first steps kink joints whose walk angles are a few degrees) or turned them out of their orientation band,
+# restart starts again from the random walk with the collective translation (a pushed fiber moves away as a whole)
+# and three times the recover weight, before the same continue, push and settle, within a quarter of the budget
+# (docs/schedules.md has the runs that chose the gain, the weight and the budget).
 _AUTO = (Round("paper", "80%", stall=True),
          Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO),
                                            "max_step": Scale(RESTART_STEP)}, stall=True,

@@ -181,3 +181,19 @@ def kappa_ratios(x: np.ndarray, offsets: np.ndarray, walk_x: np.ndarray) -> tupl
 
     k, w = hats(x), hats(walk_x)
     return k[0] / w[0], k[1] / w[1]
+
+
+def beta_ratio(x: np.ndarray, offsets: np.ndarray, walk_x: np.ndarray, axis) -> float:
+    """beta-hat of ``x`` over the walk's: SPEC 4's likelihood ``n log b - 3/2 sum log(1 + (b^2 - 1) u^2)`` of the
+    chords maximised on a fine grid of log b (0.1 % apart, 1e-4 to 1e4), with no optimiser of the engine's."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    grid = np.exp(np.linspace(np.log(1e-4), np.log(1e4), 18421))
+
+    def hat(xx):
+        ch = np.array([xx[e - 1] - xx[s] for s, e in zip(offsets[:-1], offsets[1:]) if e - s > 1])
+        u2 = ((ch @ a) / np.linalg.norm(ch, axis=1)) ** 2
+        ll = [len(u2) * np.log(b) - 1.5 * np.log1p((b * b - 1.0) * u2).sum() for b in grid]
+        return grid[int(np.argmax(ll))]
+
+    return float(hat(x) / hat(walk_x))

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from benchmarks.realistic import config as realistic_config
+from engine.bands import BAND_BETA, BAND_KAPPA1, BAND_KAPPA2
 from engine.config import Config
 from engine.errors import ConfigError
 from engine.packer import Packer
 from engine.randomwalk import random_walk
-from engine.report import BAND_KAPPA1, BAND_KAPPA2
 from engine.runner import Observer, Runner
 from engine.schedule import SCHEDULES, get_schedule
-from tests.naive import kappa_ratios
+from tests.naive import beta_ratio, kappa_ratios
 from tests.systems import DILUTE, one_numba_thread
 from tests.systems import state_digest as digest
 
@@ -146,6 +146,34 @@ def test_auto_restarts_where_the_paper_round_bent_stiff_fibers(one_thread):
     assert run.status == "converged"
     f1, f2 = kappa_ratios(run.packer.system.x, walk.offsets, walk.x)
     assert f2 >= BAND_KAPPA2 and f1 >= BAND_KAPPA1 and f2 > 2 * k2
+
+
+# short aligned fibers (beta 0.08) with per_point radii at 47 %: the paper's round meets its criterion with
+# overlaps left and has turned the chords away from the axis (beta-hat 1.7 of the walk's), keeping the bending
+ALIGNED_DENSE = {"seed": 623728, "window": {"size": 14.0},
+                 "fibers": {"volume_fraction": 0.471, "length": {"dist": "uniform", "low": 4.51, "high": 10.52},
+                            "radius": {"dist": "lognormal", "mean": 0.648, "sd": 0.123}, "radius_mode": "per_point"},
+                 "orientation": {"beta": 0.08, "axis": "x"}, "bending": {"kappa1": 10.0, "kappa2": 50.2},
+                 "estimators": {"every": 0}}
+
+
+def test_auto_restarts_where_the_paper_round_turned_the_orientations(one_thread):
+    """The restart is also for a lost beta-hat (a band of its own, with the bending kept): from the walk, with
+    the collective translation, the chords keep their orientation (1.7 -> within 30 % of the walk's)."""
+    from fiberstudio.reproduce.check import overlap_check
+
+    cfg = Config(ALIGNED_DENSE)
+    run, walk, got = _paper_end(cfg)
+    k1, k2 = kappa_ratios(got["x"], walk.offsets, walk.x)
+    b = beta_ratio(got["x"], walk.offsets, walk.x, cfg.axis)
+    assert not got["accepted"] and k1 >= BAND_KAPPA1 and k2 >= BAND_KAPPA2 and b > 1.0 + BAND_BETA
+    rounds = {e["name"]: e for e in run.log}
+    assert rounds["restart"]["outcome"] != "skipped" and run.status == "converged"
+    s = run.packer.system
+    assert abs(beta_ratio(s.x, walk.offsets, walk.x, cfg.axis) - 1.0) <= BAND_BETA
+    f1, f2 = kappa_ratios(s.x, walk.offsets, walk.x)
+    assert f1 >= BAND_KAPPA1 and f2 >= BAND_KAPPA2
+    assert overlap_check(s.x, s.r, s.offsets, s.box, 5, 1.0)["overlap_pairs"] == 0
 
 
 def test_auto_does_not_restart_where_the_structure_held(one_thread):

@@ -86,6 +86,8 @@ STALL_CHECKS = 2  # ... at this many checks in a row
 # ... and of one that stops on ``overlap`` (:func:`overlap_stalled`)
 OVERLAP_STALL_WINDOW = 100  # the largest overlap's best over the last this many steps
 OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the window before
+# auto's push round: its ramp of the recover weight starts at this factor of the run's rho (docs/schedules.md)
+PUSH_FROM = 1.0
 # auto's restart round: the collective translation's gain and the factor of the run's rho
 RESTART_GAIN = 16.0
 RESTART_RHO = 3.0
@@ -245,10 +247,11 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # rounds have steps left where the force settles just above the stop limit. Where the paper's criterion was met
 # with overlaps left (it scales with the window, not with the radii: short fibers in a large window meet it early),
 # the same forces go on until the overlap is below half the acceptance limit or stops falling. Then, where the
-# configuration is still not accepted, a push: the weight of the recover forces falls from a tenth of the run's rho
-# to 0 over 100 steps, so the repulsion wins where the two balance with overlaps left (the paper's Fig. 4a); it ends
-# as soon as the largest overlap is below half the acceptance limit (on the realistic suite after 3-52 steps,
-# keeping the shape the paper's round restored). Where balls still rock between neighbours, settle shrinks the cap.
+# configuration is still not accepted, a push: the weight of the recover forces falls from the run's rho to 0 over
+# 100 steps, so the repulsion wins where the two balance with overlaps left (the paper's Fig. 4a); it ends as soon
+# as the largest overlap is below half the acceptance limit (on the realistic suite after 35-92 steps, keeping the
+# shape the paper's round restored; from a tenth of the run's rho it ended after 2-12 steps with 0.01-0.09 less
+# kappa2-hat). Where balls still rock between neighbours, settle shrinks the cap.
 # Where the paper's round is not accepted and has bent the fibers beyond the structure bands (stiff or short fibers:
 # its first steps kink joints whose walk angles are a few degrees) or turned them out of their orientation band,
 # restart starts again from the random walk with the collective translation (a pushed fiber moves away as a whole)
@@ -259,7 +262,8 @@ _AUTO = (Round("paper", "80%", stall=True),
                                            "max_step": Scale(RESTART_STEP)}, stall=True,
                when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL),
          Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
-         Round("push", 300, {"rho": Ramp(0.1, 0.0, steps=100, relative=True)}, stop="overlap", when="not_accepted"),
+         Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True)}, stop="overlap",
+               when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
                when="not_accepted"))
 

@@ -5,7 +5,8 @@
 random axis, kappa2 10-1000, kappa1 0-30, the three radius modes with normal, gamma or lognormal radii, fixed or
 uniform lengths, volume fraction 0.1-0.5), packs each with the default schedule (``benchmarks.realistic.pack``:
 the independent KD-tree check included) and prints one line each: status, seconds, steps, balls, the
-independent largest overlap and pair count, the bands missed and the rounds that ran; the configuration itself
+independent largest overlap and pair count, kappa1-hat, kappa2-hat and beta-hat over the walk's and the measured
+volume fraction's points from the request, the bands missed and the rounds that ran; the configuration itself
 (JSON, for ``fiberstudio pack``) where something failed. The last line counts the runs within every band.
 docs/schedules.md quotes seeds 101 (14) and 202 (12).
 """
@@ -51,6 +52,11 @@ def draw(rng: np.random.Generator) -> dict:
     return d
 
 
+def _fmt(v: float | None, scale: float = 1.0, spec: str = ".2f") -> str:
+    """A kept ratio or a difference in points; ``-`` where there is none."""
+    return "-" if v is None or not math.isfinite(float(v)) else format(scale * float(v), spec)
+
+
 def main(argv: list[str] | None = None) -> int:
     from engine.config import Config
     from engine.tuning import set_threads
@@ -70,9 +76,12 @@ def main(argv: list[str] | None = None) -> int:
         missed = [k for k, ok in (st.get("within") or {}).items() if not ok]
         good = f["status"] == "converged" and f["independent_pairs"] == 0
         within += good and not missed
+        kept = " ".join(f"{k} {_fmt(st.get(f'{k}_ratio'))}" for k in ("kappa1", "kappa2", "beta"))
+        dvf = st.get("volume_fraction_minus_requested")
         print(i, f["status"], f"{f['seconds']:.1f}s", f["steps"], f["n_balls"],
               f"independent max overlap {f['independent_max_overlap']:.2e} ({f['independent_pairs']} pairs)",
-              "bands missed", missed, f["rounds"], "" if good and not missed else json.dumps(d), flush=True)
+              f"kept {kept} vf {_fmt(dvf, 100.0, '+.2f')}", "bands missed", missed, f["rounds"],
+              "" if good and not missed else json.dumps(d), flush=True)
     print(f"{within} of {args.n} converged, hardcore and within every band", flush=True)
     return 0
 

@@ -151,9 +151,17 @@ def run_structure(packer: Packer) -> dict | None:
     return structure(recs[0], final, requested(cfg), cfg.fibers.volume_fraction is not None)
 
 
-def structure_advice(st: dict, requested: dict, schedule: str = "") -> str:
+def packed_again(runner: Runner) -> bool:
+    """Whether a round that starts again from the random walk (auto's ``restart``) ran in ``runner``'s run."""
+    return any(e["outcome"] != "skipped" and 0 <= int(e.get("index", -1)) < len(runner.rounds)
+               and runner.rounds[int(e["index"])].restart for e in runner.log)
+
+
+def structure_advice(st: dict, requested: dict, schedule: str = "", restarted: bool = False) -> str:
     """One line naming what is outside its band and the schedule that keeps it better (empty when all hold);
-    a schedule is not named to a run that used it (``schedule``)."""
+    a schedule is not named to a run that used it (``schedule``). ``bending`` is not named where the run
+    already packed again from the walk (``restarted``): on such runs it kept less (docs/schedules.md, "What
+    auto does not fix")."""
     out = [k for k, v in st["within"].items() if not v]
     if not out:
         return ""
@@ -162,7 +170,10 @@ def structure_advice(st: dict, requested: dict, schedule: str = "") -> str:
         hints.append("schedule orient holds planar orientations (the orientation force, SPEC 3.7)" if _planar(requested)
                      else "schedule orient keeps the orientations closer (the orientation force, SPEC 3.7)")
     if not (st["within"]["kappa2"] and st["within"]["kappa1"]):
-        if schedule != "bending":
+        if restarted:
+            hints.append("packing again from the random walk (the restart round) did not keep it either: dense "
+                         "systems of long stiff fibers bend to fit, and schedule bending kept less on such runs")
+        elif schedule != "bending":
             hints.append("schedule bending restores the folded joints (recover rounds)")
         rods = _rod_limit_hint(requested)
         if rods:
@@ -290,7 +301,7 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
         rep["structure"] = structure(rep["initial"], rep["final"], rep["requested"],
                                      cfg.fibers.volume_fraction is not None)
         rep["structure"]["note"] = structure_advice(rep["structure"], rep["requested"],  # pack's note ("" if none)
-                                                    runner.schedule.name)
+                                                    runner.schedule.name, packed_again(runner))
     rep["schedule"] = {"name": runner.schedule.name, "title": runner.schedule.title,
                        "rounds": [dict(e) for e in runner.log], "definition": runner.schedule.describe()}
     reason = packer.status_reason

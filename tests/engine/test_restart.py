@@ -320,3 +320,27 @@ def test_round_steps_left_counts_down_within_each_round(one_thread):
     run.run()
     assert all(left == {"a": 30, "b": 80, "c": 100}[name] - step for name, step, left in seen)
     assert [e["steps"] for e in run.log] == [30, 50, 20] and run.round_steps_left is None
+
+
+def test_the_note_does_not_send_a_restarted_run_to_schedule_bending(one_thread):
+    """Where auto already packed again from the walk and still lost the bending (dense systems of long stiff
+    fibers), `bending` kept less on every run measured: the note says the restart did not keep it and names no
+    schedule; a run that did not restart still gets the bending hint."""
+    from engine.report import packed_again, structure, structure_advice
+
+    cfg = Config(BASE)
+    run = Runner(Packer(random_walk(cfg), cfg))
+    run.run()
+    assert packed_again(run)  # TWO's round b restarts
+    plain = Runner(Packer(random_walk(cfg), cfg), {"name": "one", "rounds": [TWO["rounds"][0]]})
+    plain.run()
+    assert not packed_again(plain)
+    skipped = Runner(Packer(random_walk(Config(DILUTE)), Config(DILUTE)))
+    skipped.run()
+    assert any(e["name"] == "restart" and e["outcome"] == "skipped" for e in skipped.log)
+    assert not packed_again(skipped)
+    walk = {"kappa1": 10.0, "kappa2": 100.0, "beta": 1.0}
+    st = structure(walk, dict(walk, kappa2=40.0, volume_fraction=0.3), {"beta": 1.0, "volume_fraction": 0.3})
+    again = structure_advice(st, {"beta": 1.0}, "auto", restarted=True)
+    assert "kappa2-hat 0.40" in again and "restart" in again and "schedule bending restores" not in again
+    assert "schedule bending restores" in structure_advice(st, {"beta": 1.0}, "auto")

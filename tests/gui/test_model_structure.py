@@ -58,6 +58,34 @@ def test_the_headless_worker_reports_the_structure_kept_and_why_a_band_is_missed
     assert counted > 0.115 and f"the whole fibers counted hold {100.0 * counted:.2f} %" in note
 
 
+#: dense long stiff fibers (47 %, aspect ratio 11, kappa2 449): auto packs again from the walk and still loses the
+#: bending (kappa2-hat about 0.3 of the walk's)
+DENSE_STIFF = {"seed": 979027, "window": {"size": [62.24, 26.82, 66.43]},
+               "fibers": {"volume_fraction": 0.468, "length": 77.07,
+                          "radius": {"dist": "gamma", "mean": 3.79, "sd": 0.72}, "radius_mode": "per_fiber"},
+               "orientation": {"beta": 0.865, "axis": "x"}, "bending": {"kappa1": 3.0, "kappa2": 449.1},
+               "estimators": {"every": 0}}
+
+
+def test_the_worker_does_not_send_a_run_packed_again_from_the_walk_to_schedule_bending(worker):
+    from engine.config import Config
+    from engine.randomwalk import random_walk
+    from fiberstudio.gui.events import Command
+
+    cfg = Config(DENSE_STIFF)
+    worker.submit(Command.GENERATE, cfg)
+    worker.submit(Command.RUN)
+    ev = wait_events(worker, lambda e: isinstance(e, Finished))[-1]
+    assert ev.status == "converged"
+    assert any(e["name"] == "restart" and e["outcome"] != "skipped" for e in worker.runner.log)
+    s = worker.packer.system
+    k2 = kappa_ratios(s.x, s.offsets, random_walk(cfg).x)[1]
+    assert k2 < 0.6
+    line, note = ev.structure.split("\n")
+    assert f"kappa2-hat {k2:.2f}" in line
+    assert "restart round" in note and "did not keep it" in note and "schedule bending restores" not in note
+
+
 @gui_test
 def test_the_panel_shows_the_structure_kept_until_a_new_system(win, qtbot):
     from engine.presets import preset

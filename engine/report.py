@@ -157,11 +157,18 @@ def packed_again(runner: Runner) -> bool:
                and runner.rounds[int(e["index"])].restart for e in runner.log)
 
 
-def structure_advice(st: dict, requested: dict, schedule: str = "", restarted: bool = False) -> str:
+def went_on(runner: Runner) -> bool:
+    """Whether a round after the schedule's first one ran (under ``auto``: the paper's round was not accepted)."""
+    return any(e["outcome"] != "skipped" and int(e.get("index", 0)) > 0 for e in runner.log)
+
+
+def structure_advice(st: dict, requested: dict, schedule: str = "", restarted: bool = False,
+                     beyond_first: bool = False) -> str:
     """One line naming what is outside its band and the schedule that keeps it better (empty when all hold);
     a schedule is not named to a run that used it (``schedule``). ``bending`` is not named where the run
     already packed again from the walk (``restarted``): on such runs it kept less (docs/schedules.md, "What
-    auto does not fix")."""
+    auto does not fix"); where ``auto`` went on after the paper's round without packing again
+    (``beyond_first``), ``keep`` is named, which does."""
     out = [k for k, v in st["within"].items() if not v]
     if not out:
         return ""
@@ -173,6 +180,9 @@ def structure_advice(st: dict, requested: dict, schedule: str = "", restarted: b
         if restarted:
             hints.append("packing again from the random walk (the restart round) did not keep it either: dense "
                          "systems of long stiff fibers bend to fit, and schedule bending kept less on such runs")
+        elif beyond_first and schedule == "auto":
+            hints.append("schedule keep packs again from the random walk where the paper's round is not accepted "
+                         "(more steps)")
         elif schedule != "bending":
             hints.append("schedule bending restores the folded joints (recover rounds)")
         rods = _rod_limit_hint(requested)
@@ -301,7 +311,7 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
         rep["structure"] = structure(rep["initial"], rep["final"], rep["requested"],
                                      cfg.fibers.volume_fraction is not None)
         rep["structure"]["note"] = structure_advice(rep["structure"], rep["requested"],  # pack's note ("" if none)
-                                                    runner.schedule.name, packed_again(runner))
+                                                    runner.schedule.name, packed_again(runner), went_on(runner))
     rep["schedule"] = {"name": runner.schedule.name, "title": runner.schedule.title,
                        "rounds": [dict(e) for e in runner.log], "definition": runner.schedule.describe()}
     reason = packer.status_reason

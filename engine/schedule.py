@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -257,19 +257,29 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # restart starts again from the random walk with the collective translation (a pushed fiber moves away as a whole)
 # and three times the recover weight, before the same continue, push and settle, within a quarter of the budget
 # (docs/schedules.md has the runs that chose the gain, the weight and the budget).
+_RESTART = Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO),
+                                              "max_step": Scale(RESTART_STEP)}, stall=True,
+                 when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL)
 _AUTO = (Round("paper", "80%", stall=True),
-         Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO),
-                                           "max_step": Scale(RESTART_STEP)}, stall=True,
-               when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL),
+         _RESTART,
          Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
          Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True)}, stop="overlap",
                when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
                when="not_accepted"))
 
+# keep (docs/schedules.md, "keep"): auto with its restart wherever the paper's round is not accepted, not only where
+# the structure is already outside its bands: from the walk, with the collective translation, the fibers keep more
+# of their shape than the push that resolves the paper's overlaps leaves them (kappa1-hat 0.36 -> 0.66 and kappa2-hat
+# 0.82 -> 1.10 on the suite's per-fiber-gamma), at the cost of the restart's steps. Runs the paper's round accepts
+# are the same as under auto and paper.
+_KEEP = tuple(replace(r, when="not_accepted") if r.name == "restart" else r for r in _AUTO)
+
 SCHEDULES: dict[str, Schedule] = {s.name: s for s in (
     Schedule("auto", _AUTO, "the paper's scheme; where it leaves overlaps or stalls, pushes that resolve them",
              shared_budget=True),
+    Schedule("keep", _KEEP, "auto, packing again from the walk wherever the paper's round is not accepted: "
+             "more of the walk's shape, more steps", shared_budget=True),
     Schedule("paper", (Round("paper", "max_steps"),), "the paper's scheme alone (SPEC 3.6)"),
     Schedule("gentle", _gentle_rounds(), "gentle start: softshell 0.6 -> 1, then the paper's scheme"),
     Schedule("rp3", (Round("main", "max_steps"),), "related_path = 3", _RP3),

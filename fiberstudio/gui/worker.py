@@ -684,14 +684,15 @@ def _message(e: BaseException) -> str:
 def _structure_text(pk: Any, runner: Any = None) -> str:
     """``Finished``'s structure: what the packing kept of its random walk (``pack``'s line), then the note on a
     missed band (``engine.report.structure_advice``); empty without the walk's record."""
-    from engine.report import packed_again, requested, run_structure, structure_advice, structure_line
+    from engine.report import packed_again, requested, run_structure, structure_advice, structure_line, went_on
     from engine.schedule import schedule_of
 
     st = run_structure(pk)
     if st is None:
         return ""
-    again = runner is not None and runner.packer is pk and packed_again(runner)
-    advice = structure_advice(st, requested(pk.config), schedule_of(pk.config).name, again)
+    ours = runner is not None and runner.packer is pk
+    advice = structure_advice(st, requested(pk.config), schedule_of(pk.config).name,
+                              ours and packed_again(runner), ours and went_on(runner))
     return structure_line(st) + ("\nnote: " + advice if advice else "")
 
 

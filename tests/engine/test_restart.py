@@ -344,3 +344,52 @@ def test_the_note_does_not_send_a_restarted_run_to_schedule_bending(one_thread):
     again = structure_advice(st, {"beta": 1.0}, "auto", restarted=True)
     assert "kappa2-hat 0.40" in again and "restart" in again and "schedule bending restores" not in again
     assert "schedule bending restores" in structure_advice(st, {"beta": 1.0}, "auto")
+
+
+def test_keep_is_auto_with_its_restart_wherever_the_paper_round_is_not_accepted():
+    auto, keep = SCHEDULES["auto"], SCHEDULES["keep"]
+    assert [r.name for r in keep.rounds] == [r.name for r in auto.rounds] and keep.shared_budget
+    for a, k in zip(auto.rounds, keep.rounds):
+        assert k == (a if a.name != "restart" else a.__class__(**{**a.__dict__, "when": "not_accepted"}))
+    assert auto.rounds[1].when == "structure_lost" and keep.rounds[1].restart
+
+
+def test_keep_packs_again_where_auto_pushes_and_keeps_more_of_the_walk(one_thread):
+    """per-fiber-gamma: the paper's round meets its criterion with overlaps left and the bending within its bands,
+    so auto pushes (kappa1-hat about 0.36 of the walk's); keep packs again from the walk (about 0.66)."""
+    from fiberstudio.reproduce.check import overlap_check
+
+    cfg = realistic_config("per-fiber-gamma")
+    walk = random_walk(cfg)
+    runs = {}
+    for name in ("auto", "keep"):
+        run = Runner(Packer(random_walk(cfg), cfg), name)
+        assert run.run() == "converged"
+        s = run.packer.system
+        assert overlap_check(s.x, s.r, s.offsets, s.box, 5, 1.0)["overlap_pairs"] == 0
+        runs[name] = (run, kappa_ratios(s.x, walk.offsets, walk.x))
+    rounds = {n: {e["name"]: e["outcome"] for e in r.log} for n, (r, _) in runs.items()}
+    assert rounds["auto"]["restart"] == "skipped" and rounds["keep"]["restart"] != "skipped"
+    (a1, a2), (k1, k2) = runs["auto"][1], runs["keep"][1]
+    assert k1 > a1 + 0.15 and k2 > a2 + 0.1, (runs["auto"][1], runs["keep"][1])
+
+
+def test_keep_is_the_paper_run_where_the_paper_round_accepts_it(one_thread):
+    cfg = realistic_config("planar-r1")
+    digests = {}
+    for name in ("paper", "auto", "keep"):
+        run = Runner(Packer(random_walk(cfg), cfg), name)
+        assert run.run() == "converged"
+        digests[name] = digest(run.packer.system)
+    assert digests["keep"] == digests["auto"] == digests["paper"]
+
+
+def test_the_note_names_keep_where_auto_went_on_without_packing_again():
+    from engine.report import structure, structure_advice
+
+    walk = {"kappa1": 10.0, "kappa2": 100.0, "beta": 1.0}
+    st = structure(walk, dict(walk, kappa2=50.0, volume_fraction=0.3), {"beta": 1.0, "volume_fraction": 0.3})
+    note = structure_advice(st, {"beta": 1.0}, "auto", beyond_first=True)
+    assert "schedule keep" in note and "schedule bending" not in note
+    assert "schedule keep" not in structure_advice(st, {"beta": 1.0}, "auto")  # the paper's round accepted it
+    assert "schedule keep" not in structure_advice(st, {"beta": 1.0}, "keep", beyond_first=True)

@@ -278,9 +278,9 @@ _KEEP = tuple(replace(r, when="not_accepted") if r.name == "restart" else r for 
 SCHEDULES: dict[str, Schedule] = {s.name: s for s in (
     Schedule("auto", _AUTO, "the paper's scheme; where it leaves overlaps or stalls, pushes that resolve them",
              shared_budget=True),
+    Schedule("paper", (Round("paper", "max_steps"),), "the paper's scheme alone (SPEC 3.6)"),
     Schedule("keep", _KEEP, "auto, packing again from the walk wherever the paper's round is not accepted: "
              "more of the walk's shape, more steps", shared_budget=True),
-    Schedule("paper", (Round("paper", "max_steps"),), "the paper's scheme alone (SPEC 3.6)"),
     Schedule("gentle", _gentle_rounds(), "gentle start: softshell 0.6 -> 1, then the paper's scheme"),
     Schedule("rp3", (Round("main", "max_steps"),), "related_path = 3", _RP3),
     Schedule("bending", (Round("main", "max_steps"),) + _BENDING, "related_path = 3 + recover rounds", _RP3),

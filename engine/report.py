@@ -162,6 +162,12 @@ def went_on(runner: Runner) -> bool:
     return any(e["outcome"] != "skipped" and int(e.get("index", 0)) > 0 for e in runner.log)
 
 
+def run_advice(runner: Runner, st: dict, requested: dict) -> str:
+    """:func:`structure_advice` for the run of ``runner``: its schedule, and whether it packed again from the walk
+    or went on after its first round (``pack``'s note in ``report.json``, the GUI's Finished text)."""
+    return structure_advice(st, requested, runner.schedule.name, packed_again(runner), went_on(runner))
+
+
 def structure_advice(st: dict, requested: dict, schedule: str = "", restarted: bool = False,
                      beyond_first: bool = False) -> str:
     """One line naming what is outside its band and the schedule that keeps it better (empty when all hold);
@@ -310,8 +316,7 @@ def build_report(runner: Runner, initial: dict | None = None, seconds: float | N
     if runner.status == "converged" and sysm.n_fibers:
         rep["structure"] = structure(rep["initial"], rep["final"], rep["requested"],
                                      cfg.fibers.volume_fraction is not None)
-        rep["structure"]["note"] = structure_advice(rep["structure"], rep["requested"],  # pack's note ("" if none)
-                                                    runner.schedule.name, packed_again(runner), went_on(runner))
+        rep["structure"]["note"] = run_advice(runner, rep["structure"], rep["requested"])  # pack's note ("" if none)
     rep["schedule"] = {"name": runner.schedule.name, "title": runner.schedule.title,
                        "rounds": [dict(e) for e in runner.log], "definition": runner.schedule.describe()}
     reason = packer.status_reason

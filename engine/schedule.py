@@ -273,7 +273,7 @@ _AUTO = (Round("paper", "80%", stall=True),
 # of their shape than the push that resolves the paper's overlaps leaves them (kappa1-hat 0.36 -> 0.66 and kappa2-hat
 # 0.82 -> 1.10 on the suite's per-fiber-gamma), at the cost of the restart's steps. Runs the paper's round accepts
 # are the same as under auto and paper.
-_KEEP = tuple(replace(r, when="not_accepted") if r.name == "restart" else r for r in _AUTO)
+_KEEP = tuple(replace(r, when="not_accepted") if r is _RESTART else r for r in _AUTO)
 
 SCHEDULES: dict[str, Schedule] = {s.name: s for s in (
     Schedule("auto", _AUTO, "the paper's scheme; where it leaves overlaps or stalls, pushes that resolve them",

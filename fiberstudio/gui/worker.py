@@ -551,7 +551,7 @@ class PackWorker:
                         if pk.system.n_balls else 0.0,
                         total=last.total if last else math.nan, stop_limit=pk.stop_limit(),
                         end_step_done=bool(pk.end_step_done), **_orientation_tensors(pk),
-                        structure=_structure_text(pk, self.runner) if str(status) == "converged" else "")
+                        structure=_structure_text(self.runner) if str(status) == "converged" else "")
 
     def _steps_per_second(self) -> float:
         """Steps per second over the last 2 s of the run."""
@@ -681,18 +681,16 @@ def _message(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}" if not isinstance(e, (RuntimeError, SpreadError)) else str(e)
 
 
-def _structure_text(pk: Any, runner: Any = None) -> str:
+def _structure_text(runner: Any) -> str:
     """``Finished``'s structure: what the packing kept of its random walk (``pack``'s line), then the note on a
-    missed band (``engine.report.structure_advice``); empty without the walk's record."""
-    from engine.report import packed_again, requested, run_structure, structure_advice, structure_line, went_on
-    from engine.schedule import schedule_of
+    missed band (``engine.report.run_advice``); empty without the walk's record."""
+    from engine.report import requested, run_advice, run_structure, structure_line
 
+    pk = runner.packer
     st = run_structure(pk)
     if st is None:
         return ""
-    ours = runner is not None and runner.packer is pk
-    advice = structure_advice(st, requested(pk.config), schedule_of(pk.config).name,
-                              ours and packed_again(runner), ours and went_on(runner))
+    advice = run_advice(runner, st, requested(pk.config))
     return structure_line(st) + ("\nnote: " + advice if advice else "")
 
 

@@ -389,6 +389,9 @@ class Runner:
         for k, v in rd.params.items():
             if isinstance(v, Scale):
                 base = self.base[k]
+                if isinstance(base, (list, tuple)):  # a pair key: each of the two
+                    out[k] = [float(_within_range(k, float(b) * v.factor)) for b in base]
+                    continue
                 val = _within_range(k, base * v.factor)
                 out[k] = int(round(val)) if isinstance(base, int) and not isinstance(base, bool) else float(val)
             elif isinstance(v, Ramp):

@@ -88,6 +88,10 @@ OVERLAP_STALL_WINDOW = 100  # the largest overlap's best over the last this many
 OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the window before
 # auto's push round: its ramp of the recover weight starts at this factor of the run's rho (docs/schedules.md)
 PUSH_FROM = 1.0
+# auto's continue and push rounds: the springs' friction break points, as this factor of the run's (the paper's
+# [0.05, 0.10] becomes [0.01, 0.02]): edges more than 1 % off their walk length are pulled back, where the paper's
+# dead band lets the repulsion press the chains by up to 5 % (docs/schedules.md, section 5)
+LATER_SPRING_FRICTION = 0.2
 # auto's restart round: the collective translation's gain and the factor of the run's rho
 RESTART_GAIN = 16.0
 RESTART_RHO = 3.0
@@ -101,7 +105,8 @@ RESTART_RESERVE = "10%"
 
 @dataclass(frozen=True)
 class Scale:
-    """A value that is ``factor`` times the run's own value of the key (the config with the overrides)."""
+    """A value that is ``factor`` times the run's own value of the key (the config with the overrides); each of
+    the two for a pair key (``spring_friction``, ...)."""
 
     factor: float
 
@@ -262,9 +267,10 @@ _RESTART = Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "
                  when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL)
 _AUTO = (Round("paper", "80%", stall=True),
          _RESTART,
-         Round("continue", "rest", stop="overlap", stall=True, when="overlaps_left"),
-         Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True)}, stop="overlap",
-               when="not_accepted"),
+         Round("continue", "rest", {"spring_friction": Scale(LATER_SPRING_FRICTION)}, stop="overlap", stall=True,
+               when="overlaps_left"),
+         Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True),
+                             "spring_friction": Scale(LATER_SPRING_FRICTION)}, stop="overlap", when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
                when="not_accepted"))
 
@@ -375,8 +381,8 @@ def _param_value(key: str, where: str, v: Any) -> Any:
         kind = FIELDS[fk].kind
         if set(v) == {"scale"}:
             f = v["scale"]
-            if kind not in ("float", "int") or not _is_num(f) or not math.isfinite(f) or f < 0:
-                raise ConfigError(name + ".scale", f, "must be a finite number >= 0, for a number key")
+            if kind not in ("float", "int", "pair") or not _is_num(f) or not math.isfinite(f) or f < 0:
+                raise ConfigError(name + ".scale", f, "must be a finite number >= 0, for a number or pair key")
             return Scale(float(f))
         if "ramp" in v and set(v) <= {"ramp", "every", "steps", "relative"}:
             ab = v["ramp"]

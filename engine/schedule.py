@@ -251,10 +251,11 @@ def _gentle_rounds() -> tuple[Round, ...]:
 # auto (docs/schedules.md): the paper's round, with the stall rule and at most 80 % of max_steps, so that the later
 # rounds have steps left where the force settles just above the stop limit. Where the paper's criterion was met
 # with overlaps left (it scales with the window, not with the radii: short fibers in a large window meet it early),
-# the same forces go on until the overlap is below half the acceptance limit or stops falling. Then, where the
+# the same forces go on until the overlap is below half the acceptance limit or stops falling, with the springs'
+# break points scaled by LATER_SPRING_FRICTION (and so in the rounds after it). Then, where the
 # configuration is still not accepted, a push: the weight of the recover forces falls from the run's rho to 0 over
 # 100 steps, so the repulsion wins where the two balance with overlaps left (the paper's Fig. 4a); it ends as soon
-# as the largest overlap is below half the acceptance limit (on the realistic suite after 35-92 steps, keeping the
+# as the largest overlap is below half the acceptance limit (on the realistic suite after 14-83 steps, keeping the
 # shape the paper's round restored; from a tenth of the run's rho it ended after 2-12 steps with 0.01-0.09 less
 # kappa2-hat). Where balls still rock between neighbours, settle shrinks the cap.
 # Where the paper's round is not accepted and has bent the fibers beyond the structure bands (stiff or short fibers:

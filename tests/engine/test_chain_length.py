@@ -79,3 +79,28 @@ def test_auto_keeps_the_chains_at_their_walk_lengths(scaled, one_thread, monkeyp
         assert mean >= 0.99, mean
     else:
         assert mean < 0.985, mean  # what the scaled springs mend
+
+
+def test_a_run_saved_in_continue_resumes_with_its_scaled_springs(tmp_path, one_thread):
+    from engine.runner import Observer
+    from tests.systems import state_digest
+
+    cfg = Config(PRESSED)
+    ref = Runner(Packer(random_walk(cfg), cfg))
+    ref.run()
+    start = {e["name"]: e for e in ref.log}["continue"]["start"]
+    at = start + 20
+
+    class SaveAt(Observer):
+        def step(self, runner, rec):
+            if runner.packer.step_count == at:
+                runner.save(str(tmp_path / "ck.npz"))
+
+    Runner(Packer(random_walk(cfg), cfg), observers=[SaveAt()]).run()
+    again = Runner.load(str(tmp_path / "ck.npz"), cfg)
+    assert again.round_name == "continue"
+    assert again.packer.params["spring_friction"] == pytest.approx([0.05 * LATER_SPRING_FRICTION,
+                                                                    0.10 * LATER_SPRING_FRICTION])
+    assert again.run() == ref.status
+    assert state_digest(again.packer.system) == state_digest(ref.packer.system)
+    assert again.log == ref.log

@@ -90,7 +90,8 @@ OVERLAP_STALL_GAIN = 0.9  # must be below this fraction of its best over the win
 PUSH_FROM = 1.0
 # auto's continue and push rounds: the springs' friction break points, as this factor of the run's (the paper's
 # [0.05, 0.10] becomes [0.01, 0.02]): edges more than 1 % off their walk length are pulled back, where the paper's
-# dead band lets the repulsion press the chains by up to 5 % (docs/schedules.md, section 5)
+# dead band lets the repulsion press the chains by up to 5 % (docs/schedules.md, section 3, "The springs after the
+# paper's round")
 LATER_SPRING_FRICTION = 0.2
 # auto's restart round: the collective translation's gain and the factor of the run's rho
 RESTART_GAIN = 16.0

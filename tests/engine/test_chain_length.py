@@ -4,7 +4,7 @@ The paper's springs act only beyond 5 % of an edge's length (``packing.spring_fr
 the repulsion presses a dense system the chains shorten inside that dead band, and the union measured on the
 voxels falls below the request. auto's continue and push rounds scale the break points by
 ``LATER_SPRING_FRICTION`` (docs/schedules.md, section 5). The case is a small version of a random configuration
-(``benchmarks.random_configs --seed 1313``, the sixth) whose chains came out 2.1 % short, 1.04 points below its
+(``benchmarks.random_configs --seed 1313``, the seventh) whose chains came out 2.1 % short, 1.04 points below its
 request; with the scaled springs 0.6 % and 0.58 points.
 """
 

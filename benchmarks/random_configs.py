@@ -52,13 +52,9 @@ def draw(rng: np.random.Generator) -> dict:
     return d
 
 
-def _fmt(v: float | None, scale: float = 1.0, spec: str = ".2f") -> str:
-    """A kept ratio or a difference in points; ``-`` where there is none."""
-    return "-" if v is None or not math.isfinite(float(v)) else format(scale * float(v), spec)
-
-
 def main(argv: list[str] | None = None) -> int:
     from engine.config import Config
+    from engine.report import structure_line
     from engine.tuning import set_threads
 
     ap = argparse.ArgumentParser(prog="python -m benchmarks.random_configs", description=__doc__.splitlines()[0])
@@ -76,11 +72,9 @@ def main(argv: list[str] | None = None) -> int:
         missed = [k for k, ok in (st.get("within") or {}).items() if not ok]
         good = f["status"] == "converged" and f["independent_pairs"] == 0
         within += good and not missed
-        kept = " ".join(f"{k} {_fmt(st.get(f'{k}_ratio'))}" for k in ("kappa1", "kappa2", "beta"))
-        dvf = st.get("volume_fraction_minus_requested")
         print(i, f["status"], f"{f['seconds']:.1f}s", f["steps"], f["n_balls"],
               f"independent max overlap {f['independent_max_overlap']:.2e} ({f['independent_pairs']} pairs)",
-              f"kept {kept} vf {_fmt(dvf, 100.0, '+.2f')}", "bands missed", missed, f["rounds"],
+              structure_line(st) if st else "no structure", "bands missed", missed, f["rounds"],
               "" if good and not missed else json.dumps(d), flush=True)
     print(f"{within} of {args.n} converged, hardcore and within every band", flush=True)
     return 0

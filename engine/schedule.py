@@ -267,12 +267,12 @@ def _gentle_rounds() -> tuple[Round, ...]:
 _RESTART = Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "rho": Scale(RESTART_RHO),
                                               "max_step": Scale(RESTART_STEP)}, stall=True,
                  when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL)
+_LATER_SPRINGS = {"spring_friction": Scale(LATER_SPRING_FRICTION)}  # set by continue, and by push where it is skipped
 _AUTO = (Round("paper", "80%", stall=True),
          _RESTART,
-         Round("continue", "rest", {"spring_friction": Scale(LATER_SPRING_FRICTION)}, stop="overlap", stall=True,
-               when="overlaps_left"),
-         Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True),
-                             "spring_friction": Scale(LATER_SPRING_FRICTION)}, stop="overlap", when="not_accepted"),
+         Round("continue", "rest", _LATER_SPRINGS, stop="overlap", stall=True, when="overlaps_left"),
+         Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True), **_LATER_SPRINGS}, stop="overlap",
+               when="not_accepted"),
          Round("settle", "rest", {"rho": 0.0, "max_step": Ramp(1.0, 0.1, steps=200, relative=True)}, stop="overlap",
                when="not_accepted"))
 

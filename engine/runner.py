@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from engine.bands import bending_lost, girdle, orientation_lost
-from engine.config import FIELDS
 from engine.errors import ConfigError
 from engine.estimators import beta_mle, chords, kappa_hats
 from engine.packer import Packer, StepRecord
@@ -53,6 +52,7 @@ from engine.schedule import (
     budget_share,
     get_schedule,
     overlap_stalled,
+    scaled,
     schedule_of,
     stalled,
 )
@@ -97,18 +97,6 @@ def honest_floor(packer: Packer) -> float:
     if s.n_balls == 0:
         return 0.0
     return 2.0 * packer.stop_limit() / (s.n_balls * float(s.r.min()))
-
-
-def _within_range(key: str, value: float) -> float:
-    """A scaled value held within the closed bounds of ``packing.<key>`` (three times a run's rho of 0.5 is 1)."""
-    f = FIELDS.get(f"packing.{key}")
-    if f is None:
-        return value
-    if f.hi is not None and not f.hi_open:
-        value = min(value, f.hi)
-    if f.lo is not None and not f.lo_open:
-        value = max(value, f.lo)
-    return value
 
 
 class Runner:
@@ -388,12 +376,7 @@ class Runner:
         self._ramps = {}
         for k, v in rd.params.items():
             if isinstance(v, Scale):
-                base = self.base[k]
-                if isinstance(base, (list, tuple)):  # a pair key: each of the two
-                    out[k] = [float(_within_range(k, float(b) * v.factor)) for b in base]
-                    continue
-                val = _within_range(k, base * v.factor)
-                out[k] = int(round(val)) if isinstance(base, int) and not isinstance(base, bool) else float(val)
+                out[k] = scaled(k, self.base[k], v.factor)
             elif isinstance(v, Ramp):
                 self._ramps[k] = v
                 out[k] = v.value(0, self._budget(rd), self.base[k])
@@ -517,9 +500,14 @@ class Runner:
         if len(floors) == STALL_CHECKS:
             self._stall_floor = floors[0]
             return True
-        if rd.stall_overlap and overlap_stalled(np.asarray(h.max_overlap[a:], dtype=np.float64), rd.stall_overlap):
-            self._stall_floor = math.nan  # stalled by the largest overlap (``stall_overlap``), not the force's floor
-            return True
+        if rd.stall_overlap:
+            ov = np.asarray(h.max_overlap[a:], dtype=np.float64)
+            # only while the overlap is at least ``stall_overlap_above`` acceptance limits (0: always)
+            above = ov.shape[0] >= rd.stall_overlap and (
+                ov[-rd.stall_overlap:].min() >= rd.stall_overlap_above * self.acceptance_limit())
+            if above and overlap_stalled(ov, rd.stall_overlap):
+                self._stall_floor = math.nan  # stalled by the largest overlap (``stall_overlap``), not the force's
+                return True
         return False
 
     def _end_round(self, outcome: str) -> None:

@@ -29,6 +29,11 @@ A round
         for a ``net`` round with ``stall``: a number of steps ``w`` > 0. The round is also stalled when the
         largest overlap's minimum over its last ``w`` steps is not below 0.9 of its minimum over the ``w``
         before (:func:`overlap_stalled`), looked at when the paper's rule is.
+    ``stall_overlap_above``
+        with ``stall_overlap``: a number ``f`` >= 0. The overlap rule ends the round only while that minimum
+        over the last ``w`` steps is at least ``f`` acceptance limits (``max_overlap * r_min``); 0 (the
+        default) leaves it unconditional. A configuration below the limit may still be accepted by the round's
+        own stop, so with ``f = 1`` the rule never ends a round the acceptance test would pass.
     ``min_steps``
         steps run before the stop is looked at.
     ``when``
@@ -67,8 +72,8 @@ import numpy as np
 from engine.errors import ConfigError
 
 __all__ = ["FLOOR", "Ramp", "Round", "Scale", "Schedule", "SCHEDULES", "DEFAULT_SCHEDULE", "check_schedule",
-           "get_schedule", "schedule_of", "stalled", "overlap_stalled", "STALL_FIRST", "STALL_EVERY", "STALL_MARGIN",
-           "STALL_CHECKS"]
+           "get_schedule", "schedule_of", "check_round_values", "scaled", "within_range", "stalled", "overlap_stalled",
+           "STALL_FIRST", "STALL_EVERY", "STALL_MARGIN", "STALL_CHECKS", "PAPER_OVERLAP_STALL"]
 
 FLOOR = "floor"
 STOPS = ("net", "overlap", "steps")
@@ -98,6 +103,9 @@ RESTART_GAIN = 16.0
 RESTART_RHO = 3.0
 RESTART_STEP = 0.3  # ... and of its F_max (smaller steps kink the stiff joints less)
 RESTART_OVERLAP_STALL = 250  # ... and it ends once its largest overlap stops falling over this many steps
+# auto's paper round: also stalled once its largest overlap stops falling over this many steps while above the
+# acceptance limit (docs/schedules.md, section 3, "The paper's round where its overlap stops falling")
+PAPER_OVERLAP_STALL = 1000
 #: ... and its budget: a share of ``max_steps``, and the steps it leaves to the rounds after it, which resolve the
 #: overlaps it leaves (a restart whose force hovered just above the stop limit once ran to the end of the budget)
 RESTART_BUDGET = "25%"
@@ -169,6 +177,7 @@ class Round:
     restart: bool = False
     reserve: int | str = 0
     stall_overlap: int = 0
+    stall_overlap_above: float = 0.0
 
     def to_toml(self) -> dict:
         d: dict = {"name": self.name, "steps": self.steps, "stop": self.stop}
@@ -178,6 +187,8 @@ class Round:
             d["reserve"] = self.reserve
         if self.stall_overlap:
             d["stall_overlap"] = int(self.stall_overlap)
+        if self.stall_overlap_above:
+            d["stall_overlap_above"] = float(self.stall_overlap_above)
         if self.target is not None:
             d["target"] = self.target
         if self.stall:
@@ -268,7 +279,7 @@ _RESTART = Round("restart", RESTART_BUDGET, {"translation_gain": RESTART_GAIN, "
                                               "max_step": Scale(RESTART_STEP)}, stall=True,
                  when="structure_lost", restart=True, reserve=RESTART_RESERVE, stall_overlap=RESTART_OVERLAP_STALL)
 _LATER_SPRINGS = {"spring_friction": Scale(LATER_SPRING_FRICTION)}  # set by continue, and by push where it is skipped
-_AUTO = (Round("paper", "80%", stall=True),
+_AUTO = (Round("paper", "80%", stall=True, stall_overlap=PAPER_OVERLAP_STALL, stall_overlap_above=1.0),
          _RESTART,
          Round("continue", "rest", _LATER_SPRINGS, stop="overlap", stall=True, when="overlaps_left"),
          Round("push", 300, {"rho": Ramp(PUSH_FROM, 0.0, steps=100, relative=True), **_LATER_SPRINGS}, stop="overlap",
@@ -347,6 +358,98 @@ def overlap_stalled(values: np.ndarray, window: int = OVERLAP_STALL_WINDOW,
         return False
     last, before = float(v[-window:].min()), float(v[-2 * window:-window].min())
     return not last < gain * before
+
+
+# ------------------------------------------------------------------------------------- a round's values
+
+
+def within_range(key: str, value: float) -> float:
+    """A scaled value held within the closed bounds of ``packing.<key>`` (three times a run's rho of 0.5 is 1)."""
+    from engine.config import FIELDS
+
+    f = FIELDS.get(f"packing.{key}")
+    if f is None:
+        return value
+    if f.hi is not None and not f.hi_open:
+        value = min(value, f.hi)
+    if f.lo is not None and not f.lo_open:
+        value = max(value, f.lo)
+    return value
+
+
+def scaled(key: str, base: Any, factor: float) -> Any:
+    """``{scale = factor}`` of the run's value ``base`` of ``packing.<key>``: each of the two of a pair, a whole
+    number for an integer key, held within the key's closed bounds (:func:`within_range`)."""
+    if isinstance(base, (list, tuple)):
+        return [float(within_range(key, float(b) * factor)) for b in base]
+    val = within_range(key, base * factor)
+    return int(round(val)) if isinstance(base, int) and not isinstance(base, bool) else float(val)
+
+
+def check_round_values(d: dict) -> None:
+    """Check, before any step, every packing value a configuration's own schedule table sets in its run.
+
+    A round's ``{scale = f}`` and ramps are checked where the run will meet them: each round's values at its
+    start (the rounds before it still in effect), and each ramp's end, with the schedule's overrides, against
+    the configuration's own checks (ranges and cross checks such as the window against ``softshell``). A
+    named schedule is built within range and not checked here.
+
+    Parameters
+    ----------
+    d : dict
+        A validated, normalized configuration dict (``engine.config.validate``).
+
+    Raises
+    ------
+    ConfigError
+        Naming the round's key (``packing.schedule.rounds[1].softshell``), the value it gives in this run and
+        the reason.
+    """
+    from engine.config import validate
+
+    spec = d["packing"]["schedule"]
+    if isinstance(spec, str):
+        return
+    sched = parse_schedule(spec)
+    base = {**d["packing"], **dict(sched.overrides)}
+    current = dict(base)
+    for i, rd in enumerate(sched.rounds):
+        start: dict[str, Any] = {}
+        ends: list[tuple[str, Any]] = []
+        for k, v in rd.params.items():
+            if isinstance(v, Scale):
+                start[k] = scaled(k, base[k], v.factor)
+            elif isinstance(v, Ramp):
+                start[k] = v.value(0, 1, base[k])
+                ends.append((k, v.value(1, 1, base[k])))
+            elif v != FLOOR:
+                start[k] = v
+        current.update(start)
+        for end in [None, *ends]:
+            trial = dict(current)
+            if end is not None:
+                trial[end[0]] = end[1]
+            dd = {**d, "packing": {**trial, "schedule": "paper"}}
+            try:
+                validate(dd)
+            except ConfigError as e:
+                k = e.key[len("packing."):] if e.key.startswith("packing.") else e.key
+                where = f"packing.schedule.rounds[{i}]"
+                mine = [end[0]] if end is not None else list(start)
+                sets = ", ".join(f"{m} = {_show(trial[m])}" for m in mine)
+                when = "at the end of its ramp" if end is not None else "in this run"
+                p = rd.params.get(k)
+                raise ConfigError(f"{where}.{k}" if k in rd.params else where,
+                                  p.to_toml() if isinstance(p, (Scale, Ramp)) else p,
+                                  f"round {rd.name!r} sets {sets} {when}, and then {e.key}: {e.reason}") from None
+
+
+def _show(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_show(x) for x in v) + "]"
+    return repr(v)
 
 
 # --------------------------------------------------------------------------------------------- parsing, checking
@@ -479,14 +582,20 @@ def _parse_round(d: Any, where: str) -> Round:
     if stall_overlap and not (stop == "net" and stall):
         raise ConfigError(_round_key(where, "stall_overlap"), stall_overlap,
                           "is for a round with stop = 'net' and stall = true")
+    above = d.get("stall_overlap_above", 0.0)
+    if not _is_num(above) or not math.isfinite(above) or not 0.0 <= above <= 100.0:
+        raise ConfigError(_round_key(where, "stall_overlap_above"), above, "must be a number in [0, 100] "
+                                                                             "(acceptance limits)")
+    if above and not stall_overlap:
+        raise ConfigError(_round_key(where, "stall_overlap_above"), above, "is for a round with stall_overlap")
     params = {}
     for k, v in d.items():
         if k in ("name", "steps", "stop", "target", "stall", "min_steps", "when", "restart", "reserve",
-                 "stall_overlap"):
+                 "stall_overlap", "stall_overlap_above"):
             continue
         params[k] = _param_value(k, where, v)
     return Round(name.strip(), steps, params, stop, None if target is None else float(target), stall,
-                 int(min_steps), when, restart, reserve, int(stall_overlap))
+                 int(min_steps), when, restart, reserve, int(stall_overlap), float(above))
 
 
 def parse_schedule(d: Any, key: str = "packing.schedule") -> Schedule:

@@ -258,3 +258,15 @@ def test_max_steps_zero_is_random_walk_only(tmp_path):
         assert z["x"].tobytes() == ref.x.tobytes()
         assert z["r"].tobytes() == ref.r.tobytes()
         assert z["offsets"].tolist() == ref.offsets.tolist()
+
+
+@pytest.mark.parametrize("radius", [1.0, {"dist": "lognormal", "mean": 1.5, "sd": 0.3}])
+def test_a_voxel_wider_than_the_fibers_mean_diameter_is_refused(radius):
+    """A 1e6 voxel side measured a volume fraction of 0 (and the note blamed the springs)."""
+    mean = 1.0 if radius == 1.0 else 1.5
+    mode = {} if radius == 1.0 else {"radius_mode": "per_fiber"}
+    Config({"fibers": {"radius": radius, **mode}, "estimators": {"voxel_size": 2.0 * mean}})  # a diameter: allowed
+    for h in (2.0 * mean * 1.01, 1e6):
+        with pytest.raises(ConfigError) as e:
+            Config({"fibers": {"radius": radius, **mode}, "estimators": {"voxel_size": h}})
+        assert e.value.key == "estimators.voxel_size" and "mean diameter" in e.value.reason

@@ -89,13 +89,21 @@ def load_state(path: str | Path) -> tuple[FiberSystem, dict[str, Any], dict[str,
     try:
         with np.load(p, allow_pickle=False) as z:
             files = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as e:
+    except ValueError as e:  # numpy takes any file that is not an archive or .npy for a pickle
+        why = "not an .npz archive" if "pickle" in str(e) else f"{type(e).__name__}: {e}"
+        raise StateError(str(p), f"not a readable .npz state file ({why})") from None
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError) as e:
         raise StateError(str(p), f"not a readable .npz state file ({type(e).__name__}: {e})") from None
     except Exception as e:  # zlib errors and friends from a truncated member
         raise StateError(str(p), f"corrupt state file ({type(e).__name__}: {e})") from None
     for k in REQUIRED:
         if k not in files:
             raise StateError(str(p), f"missing array {k!r}")
+    fv = files.get("format_version")
+    if fv is not None:  # a file of a newer Fiber Studio may hold arrays this one would misread
+        if fv.shape != () or fv.dtype.kind not in "iu" or not 1 <= int(fv) <= FORMAT_VERSION:
+            raise StateError(str(p), f"format_version {fv.tolist()!r} is not one this Fiber Studio reads "
+                                     f"(1 to {FORMAT_VERSION}): written by a newer version?")
     x, r, offsets, box = files["x"], files["r"], files["offsets"], files["box"]
     if x.ndim != 2 or x.shape[1] != 3 or x.dtype.kind != "f":
         raise StateError(str(p), f"x must be (N,3) float, got {x.shape} {x.dtype}")

@@ -212,3 +212,21 @@ def test_meta_is_json(good_file):
     with np.load(good_file) as z:
         assert json.loads(str(z["meta_json"])) == {"step": 3}
     assert math.isfinite(float(np.load(good_file)["x"].sum()))
+
+
+def test_a_newer_format_version_and_a_text_file_are_refused_in_one_line(tmp_path, good_file):
+    from engine.state import FORMAT_VERSION
+
+    with np.load(good_file) as z:
+        arrays = {k: z[k] for k in z.files}
+    assert int(arrays["format_version"]) == FORMAT_VERSION
+    newer = tmp_path / "newer.npz"
+    np.savez(newer, **{**arrays, "format_version": np.array(FORMAT_VERSION + 98, dtype=np.int64)})
+    with pytest.raises(StateError) as e:
+        load_state(newer)
+    assert "format_version 99" in str(e.value) and "newer" in str(e.value)
+    text = tmp_path / "config.toml"
+    text.write_text("seed = 1\n", encoding="utf-8")
+    with pytest.raises(StateError) as e:
+        load_state(text)
+    assert "not an .npz archive" in str(e.value) and "allow_pickle" not in str(e.value)

@@ -688,8 +688,13 @@ def load_schedule_file(path: str) -> dict:
     except (tomllib.TOMLDecodeError, ValueError) as e:
         raise ConfigError(str(p), None, f"invalid TOML: {e}") from None
     if "schedule" in data and isinstance(data["schedule"], dict):
-        data = data["schedule"]
+        others, data = [k for k in data if k != "schedule"], data["schedule"]
     elif isinstance(data.get("packing"), dict) and isinstance(data["packing"].get("schedule"), dict):
+        others = [k for k in data if k != "packing"] + [f"packing.{k}" for k in data["packing"] if k != "schedule"]
         data = data["packing"]["schedule"]
-    parse_schedule(data, key=str(p))
+    else:
+        others = []
+    if others:  # a whole configuration given as a schedule: its other keys would be dropped without a word
+        raise ConfigError(str(p), None, "holds keys besides the schedule (" + ", ".join(others) + "): a schedule "
+                          "file gives only the schedule; put the other keys in the configuration (or --set them)")
     return parse_schedule(data, key=str(p)).to_toml()

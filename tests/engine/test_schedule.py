@@ -167,3 +167,21 @@ def test_the_overlap_stall_rule():
     assert overlap_stalled(np.r_[np.linspace(0.5, 0.3, 200), np.full(200, 0.29)])
     assert not overlap_stalled(np.full(150, 0.3))  # too few steps to tell
     assert overlap_stalled(np.full(200, 0.3) * 1e-6) == overlap_stalled(np.full(200, 0.3))
+
+
+def test_a_schedule_file_with_other_keys_is_refused_not_cut(tmp_path):
+    """A whole configuration given as ``--schedule FILE`` lost its seed and packing keys without a word."""
+    whole = tmp_path / "whole.toml"
+    whole.write_text('seed = 3\n[packing]\nrho = 0.5\n[packing.schedule]\nname = "w"\n'
+                     '[[packing.schedule.rounds]]\nsteps = 10\n', encoding="utf-8")
+    with pytest.raises(ConfigError) as e:
+        load_schedule_file(str(whole))
+    assert e.value.key == str(whole) and "seed" in e.value.reason and "packing.rho" in e.value.reason
+    nested = tmp_path / "n.toml"
+    nested.write_text('title = "x"\n[schedule]\nname = "n"\n[[schedule.rounds]]\nsteps = 3\n', encoding="utf-8")
+    with pytest.raises(ConfigError) as e:
+        load_schedule_file(str(nested))
+    assert "title" in e.value.reason
+    only = tmp_path / "only.toml"  # the schedule table alone, nested in [packing]: read as before
+    only.write_text('[packing.schedule]\nname = "o"\n[[packing.schedule.rounds]]\nsteps = 3\n', encoding="utf-8")
+    assert get_schedule(load_schedule_file(str(only))).name == "o"

@@ -70,6 +70,15 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("seeds", args.seeds, f"must be in [1, {MAX_SEEDS}] (--seeds N runs the seeds 1..N)")
     if args.name == "run":
         return _run_one(args)
+    # options that would do nothing for this NAME: refused rather than ignored (the job may run for an hour)
+    for opt, given in (("--preset", args.preset), ("--schedule", args.schedule), ("--seed", args.seed),
+                       ("--set", args.set)):
+        if given not in (None, []):
+            raise ConfigError(opt.lstrip("-"), given, f"is for 'reproduce run' only, not for {args.name!r}")
+    if protos and args.name not in ("all", "fig7", "fig8", "fig10"):
+        raise ConfigError("schedules", args.schedules, f"is for fig7, fig8 and fig10 (and all), not for {args.name!r}")
+    if args.seeds is not None and args.name not in ("all", "table1", "fig6", "fig9"):
+        raise ConfigError("seeds", args.seeds, f"is for table1, fig6 and fig9 (and all), not for {args.name!r}")
     names = NAMES if args.name == "all" else (args.name,)
     done = set()
     for name in names:

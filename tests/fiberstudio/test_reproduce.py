@@ -164,3 +164,16 @@ def test_reproduce_run_uses_the_engine_schedule_names(tmp_path, capsys):
                  str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fastest" in err[0] and "auto" in err[0] and "dense" in err[0]
+
+
+@pytest.mark.parametrize("argv, word", [
+    (["table1", "--set", "packing.max_steps=5"], "set"), (["table1", "--schedule", "paper"], "schedule"),
+    (["table1", "--seed", "3"], "seed"), (["table1", "--preset", "table1-beta1"], "preset"),
+    (["fig6", "--schedules", "paper"], "schedules"), (["fig7", "--seeds", "2"], "seeds")])
+def test_an_option_that_would_do_nothing_for_the_name_is_refused_before_any_run(tmp_path, capsys, argv, word):
+    """``reproduce table1 --set packing.max_steps=5`` ignored the option and started the 65-run job."""
+    out = tmp_path / "o"
+    assert main(["reproduce", *argv, "--quiet", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"error: {word}:" in err[0] and argv[0] in err[0]
+    assert not out.exists()

@@ -803,7 +803,15 @@ def apply_overrides(cfg: Config, items: list[str]) -> Config:
         if "=" not in it:
             raise ConfigError(it, it, "override must look like key=value")
         k, v = it.split("=", 1)
-        values[k.strip()] = parse_value(v)
+        k = k.strip()
+        if not k:
+            raise ConfigError(it, it, "override must look like key=value (the key is empty)")
+        values[k] = parse_value(v)
+    # keys of which a configuration holds one: given together here, one would silently replace the other
+    for a, b in (("fibers.count", "fibers.volume_fraction"), ("orientation.tensor", "orientation.beta"),
+                 ("orientation.tensor", "orientation.axis")):
+        if values.get(a) is not None and values.get(b) is not None:
+            raise ConfigError(b, values[b], f"give either {a} or {b}, not both")
     return cfg.with_values(values)
 
 

@@ -270,3 +270,19 @@ def test_a_voxel_wider_than_the_fibers_mean_diameter_is_refused(radius):
         with pytest.raises(ConfigError) as e:
             Config({"fibers": {"radius": radius, **mode}, "estimators": {"voxel_size": h}})
         assert e.value.key == "estimators.voxel_size" and "mean diameter" in e.value.reason
+
+
+def test_overrides_that_exclude_each_other_or_have_no_key_are_refused():
+    from engine.config import apply_overrides
+
+    with pytest.raises(ConfigError) as e:
+        apply_overrides(Config(), ["fibers.count=10", "fibers.volume_fraction=0.2"])
+    assert e.value.key == "fibers.volume_fraction" and "not both" in e.value.reason
+    with pytest.raises(ConfigError) as e:
+        apply_overrides(Config(), ["orientation.tensor=[[0.5,0,0],[0,0.5,0],[0,0,0]]", "orientation.beta=2"])
+    assert e.value.key == "orientation.beta"
+    with pytest.raises(ConfigError) as e:
+        apply_overrides(Config(), ["=5"])
+    assert "key is empty" in e.value.reason
+    # one of them alone still switches the configuration over (as the GUI and sweeps do)
+    assert apply_overrides(Config(), ["fibers.volume_fraction=0.2"]).fibers.count is None

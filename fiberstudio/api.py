@@ -403,7 +403,7 @@ def fit(source: str | os.PathLike[str] | Any, window: Sequence[float] | None = N
 
 
 def sweep(spec: str | os.PathLike[str] | Mapping[str, Any], out: str | os.PathLike[str], *, workers: int | None = 0,
-          threads: int | None = None, progress: bool = True) -> SweepResult:
+          threads: int | None = None, progress: bool = True, overwrite: bool = False) -> SweepResult:
     """Run a parameter sweep (``fiberstudio sweep``; the file's format is docs/sweeps.md).
 
     Parameters
@@ -420,6 +420,10 @@ def sweep(spec: str | os.PathLike[str] | Mapping[str, Any], out: str | os.PathLi
         numba threads per realization.
     progress : bool
         Progress bar and messages.
+    overwrite : bool, default False
+        ``sweep --overwrite``: into a folder holding another sweep's results (runs it does not have, or finished
+        runs whose config differs), replace ``results.csv`` and ``sweep.toml`` and pack the changed runs again;
+        without it that folder is refused (a ``ConfigError``). Old run folders are never deleted.
 
     Returns
     -------
@@ -434,7 +438,8 @@ def sweep(spec: str | os.PathLike[str] | Mapping[str, Any], out: str | os.PathLi
         sw = load_sweep(spec)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
         raise ConfigError("workers", workers, "must be an integer >= 0 (0: in this process) or None")
-    return run_sweep(sw, out, workers=workers, threads=threads, quiet=not progress, dashboard=None)
+    return run_sweep(sw, out, workers=workers, threads=threads, quiet=not progress, dashboard=None,
+                     overwrite=bool(overwrite))
 
 
 def plot_backend(backend: str | None, *, in_notebook: bool | None = None, have_trame: bool | None = None) -> str:

@@ -5,7 +5,7 @@ Each subcommand is a module of :mod:`fiberstudio.commands` with ``register(subpa
 value, a missing or corrupt file, an output that cannot be written) prints one line ``error: <key>: <reason>`` and
 exits with code 2; a packing that did not converge (or whose overlap stayed too large) exits with 3 after writing
 its outputs. A command module that fails to import is an error (a broken install), never a silently missing
-subcommand.
+subcommand. A ``NUMBA_NUM_THREADS`` numba cannot start with is refused the same way, before numba is imported.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import importlib
 import os
 import sys
 
-from fiberstudio.commands.common import EXIT_BAD_INPUT, Parser, bad_input_errors, print_error
+from fiberstudio.commands.common import EXIT_BAD_INPUT, Parser, bad_input_errors, check_numba_env, print_error
 
 #: the subcommands, in the order ``fiberstudio --help`` lists them
 COMMAND_MODULES = (
@@ -43,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fiberstudio`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        check_numba_env()  # before anything imports numba, which fails (or crashes) on a bad count
         parser = build_parser()
         if not argv:
             argv = ["gui"]

@@ -8,8 +8,10 @@ the jobs at import time, so that ``fiberstudio --help`` stays fast and headless.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
 #: exit code of bad input (a bad key or value, a missing or corrupt file, an output that cannot be written)
@@ -31,6 +33,47 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(self.prog.split()[-1] if " " in self.prog else "arguments", message)
+
+
+#: the most numba threads ``NUMBA_NUM_THREADS`` may ask for: this many, or 8 per core where that is more (numba
+#: itself takes any count > 0: 8192 threads ran on 2 cores, 100000 crashed the process with a segmentation fault)
+MAX_NUMBA_THREADS = 1024
+
+
+def max_numba_threads() -> int:
+    """The largest ``NUMBA_NUM_THREADS`` the CLI accepts: :data:`MAX_NUMBA_THREADS`, or 8 per core if more."""
+    return max(MAX_NUMBA_THREADS, 8 * (os.cpu_count() or 1))
+
+
+def check_numba_env(environ: Mapping[str, str] | None = None) -> None:
+    """Refuse a ``NUMBA_NUM_THREADS`` that numba cannot start with, before numba is imported.
+
+    ``environ`` defaults to ``os.environ``, which is then checked only while numba is not imported yet.
+
+    numba reads the variable when it is first imported: ``0`` or a negative count raises a ``ValueError`` (a
+    traceback from deep inside the import), a non-integer prints a warning with a traceback and is then ignored,
+    a huge count crashes the process. Unset, the count is the number of cores.
+
+    Raises
+    ------
+    UsageError
+        Key ``NUMBA_NUM_THREADS``: not an integer in ``[1, max_numba_threads()]``.
+    """
+    if environ is None:
+        if "numba" in sys.modules:  # read already: the count in use works
+            return
+        environ = os.environ
+    text = environ.get("NUMBA_NUM_THREADS")
+    if text is None:
+        return
+    top = max_numba_threads()
+    try:
+        n = int(text.strip())
+    except ValueError:
+        n = None
+    if n is None or not 1 <= n <= top:
+        raise UsageError("NUMBA_NUM_THREADS", f"the environment variable must be an integer in [1, {top}] "
+                         f"(numba threads per process; unset: one per core) (got {text!r})")
 
 
 def set_threads(n: int | None) -> None:
@@ -75,10 +118,112 @@ def run_command(register: Callable[[argparse._SubParsersAction], None], name: st
     parser = Parser(prog="fiberstudio")
     register(parser.add_subparsers(dest="command", required=True, parser_class=Parser))
     try:
+        check_numba_env()
         args = parser.parse_args([name, *(sys.argv[1:] if argv is None else argv)])
         return int(args.func(args) or 0)
     except bad_input_errors() as e:
         return print_error(e)
+
+
+# ---------------------------------------------------------------- inputs and outputs
+
+
+def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """Whether two paths name the same file: the same existing file (links included), or the same resolved name."""
+    pa, pb = Path(a), Path(b)
+    try:
+        if pa.exists() and pb.exists():
+            return os.path.samefile(pa, pb)
+    except OSError:
+        pass
+    return os.path.normcase(os.path.realpath(pa)) == os.path.normcase(os.path.realpath(pb))
+
+
+def check_distinct_files(outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
+                         inputs: Iterable[tuple[str, str | os.PathLike[str] | None]] = ()) -> None:
+    """Refuse, before anything is written, an output that is one of the inputs or another output.
+
+    Parameters
+    ----------
+    outputs : iterable of (option, path)
+        Every file the command will write, each with the option that names it (``"tiff"``, ``"out"``); a file an
+        option writes besides its own (the ``.json`` header of ``--raw``) is listed under that option. A None
+        path is skipped.
+    inputs : iterable of (what, path)
+        The files it reads (``"the input state file"``); None paths are skipped.
+
+    Raises
+    ------
+    UsageError
+        Keyed by the option of the later output: ``<path> is the input ...`` or ``<path> is also written by
+        --<option>``.
+    """
+    ins = [(what, p) for what, p in inputs if p is not None]
+    seen: list[tuple[str, str | os.PathLike[str]]] = []
+    for key, path in outputs:
+        if path is None:
+            continue
+        for what, p in ins:
+            if same_file(path, p):
+                raise UsageError(key, f"{str(path)!r} is {what}: writing it would replace it; name another "
+                                      "output file")
+        for other, p in seen:
+            if same_file(path, p):
+                also = "the same option" if other == key else f"--{other}"
+                raise UsageError(key, f"{str(path)!r} is also written by {also}; give each output a file of "
+                                      "its own")
+        seen.append((key, path))
+
+
+#: the first bytes of a zip archive (an .npz): a local file header, or the end record of an empty archive
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+
+
+def check_npz_file(path: str | os.PathLike[str]) -> None:
+    """Refuse a file that is not a zip archive (an ``.npz``) before numpy reads it: numpy would try it as a
+    pickle and answer with its ``allow_pickle`` advice.
+
+    Raises
+    ------
+    engine.errors.StateError
+        Keyed by the path: ``not a readable .npz state file (...)``. A missing file or a folder is left to
+        `engine.state.load_state`, which names it.
+    """
+    from engine.errors import StateError
+
+    p = Path(path)
+    if not p.is_file():
+        return
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(6)
+    except OSError as e:
+        raise StateError(str(p), f"cannot read: {e.strerror or e}") from None
+    if head[:4] in _ZIP_MAGIC:
+        return
+    if not head:
+        why = "an empty file"
+    elif head == b"\x93NUMPY":
+        why = "a single .npy array, not an .npz archive"
+    else:
+        why = "not a zip archive of arrays"
+    raise StateError(str(p), f"not a readable .npz state file ({why})")
+
+
+def load_state_file(path: str | os.PathLike[str]) -> tuple[Any, dict, dict]:
+    """`engine.state.load_state`, with one plain line for a file that is not an ``.npz`` (:func:`check_npz_file`),
+    never numpy's advice on unpickling."""
+    from engine.errors import StateError
+    from engine.state import load_state
+
+    check_npz_file(path)
+    try:
+        return load_state(path)
+    except StateError as e:
+        if "allow_pickle" in e.reason or "pickled" in e.reason:
+            raise StateError(e.path, "not a readable .npz state file (it holds pickled Python objects, which "
+                             "are never loaded)") from None
+        raise
 
 
 # ---------------------------------------------------------------- the config of ``CONFIG.toml | --preset``

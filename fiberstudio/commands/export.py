@@ -31,23 +31,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     o = p.add_argument_group("options")
     o.add_argument("--wrapped", action="store_true",
                    help="cut the chains at the window faces and shift them inside (VTP, STL, PLY)")
-    o.add_argument("--sides", default="12", metavar="N", help="sides of the tubes, 3 to 256 (default 12)")
+    o.add_argument("--sides", metavar="N", help="STL, PLY: sides of the tubes, 3 to 256 (default 12)")
     o.add_argument("--voxel-size", metavar="h",
                    help="voxel edge (count per axis = round(box / h)); default: smallest radius / 5, "
                    "at most 256^3 voxels (the estimator's grid)")
     o.add_argument("--shape", nargs=3, metavar=("NX", "NY", "NZ"), help="voxel counts per axis")
     o.add_argument("--labels", action="store_true",
                    help="voxel value = fiber id + 1 (uint16/uint32, 0 matrix) instead of binary")
-    o.add_argument("--unit", default="um", help="length unit written into TIFF/RAW metadata (default um)")
+    o.add_argument("--unit", help="length unit written into TIFF/RAW metadata (default um)")
     o.add_argument("--fiber-sets", action="store_true", help="Abaqus: also one element set FIBER_<id> per fiber")
     o.add_argument("--contacts", action="store_true",
                    help="voxel images and Abaqus: mark the fiber-fiber contact zones as their own phase "
                         "(label n_fibers + 1, 2 in a binary image; element set CONTACT)")
     o.add_argument("--contact-distance", metavar="D",
                    help="surfaces at most D apart are in contact (default: the state's analysis.contact_distance, "
-                        "or 5 %% of the mean radius)")
+                        "or 5 %% of the mean radius); at most half the smallest window side")
     o.add_argument("--contact-radius", metavar="R",
-                   help="radius of the marked zone around each contact point (default: half the mean radius)")
+                   help="radius of the marked zone around each contact point (default: half the mean radius); at "
+                        "most half the smallest window side")
     p.set_defaults(func=run)
 
 
@@ -92,6 +93,45 @@ def _grid_option(args: argparse.Namespace) -> dict:
     return {"key": "voxel_size", "value": None, "hint": "give a larger --voxel-size or a smaller --shape"}
 
 
+#: the options that shape some outputs only -> (those outputs, as the options that name them)
+APPLIES_TO = {
+    "wrapped": ("vtp", "stl", "ply"),
+    "sides": ("stl", "ply"),
+    "labels": ("tiff", "vti", "raw"),
+    "unit": ("tiff", "raw"),
+    "voxel_size": ("tiff", "vti", "raw", "abaqus"),
+    "shape": ("tiff", "vti", "raw", "abaqus"),
+}
+DEFAULT_SIDES = 12
+DEFAULT_UNIT = "um"
+
+
+def _check_applies(args: argparse.Namespace) -> None:
+    """Refuse an option that changes none of the outputs given (``--labels`` with ``--stl`` alone, say)."""
+    for name, outputs in APPLIES_TO.items():
+        value = getattr(args, name)
+        if value is None or value is False:
+            continue
+        if not any(getattr(args, o) for o in outputs):
+            if value is True:  # a flag: nothing to show
+                value = None
+            elif isinstance(value, list):  # --shape NX NY NZ
+                value = " ".join(value)
+            names = ", ".join(f"--{o}" for o in outputs)
+            raise ConfigError(name, value, f"--{name.replace('_', '-')} applies to {names} only; none of them "
+                              "is given")
+
+
+def _check_files(args: argparse.Namespace) -> None:
+    """Refuse an output that is the input state file or another output (before anything is read or written)."""
+    from fiberstudio.commands.common import check_distinct_files
+
+    outputs = [(k, getattr(args, k)) for k in ("vtp", "csv", "stl", "ply", "tiff", "vti", "raw", "abaqus")]
+    if args.raw:
+        outputs.append(("raw", str(args.raw) + ".json"))  # the header written next to the voxels
+    check_distinct_files(outputs, [("the input state file", args.state)])
+
+
 def _contact_options(args: argparse.Namespace, voxels: bool) -> tuple[float | None, float | None]:
     """``--contact-distance`` and ``--contact-radius`` as lengths; the contact and set options need an output
     they apply to."""
@@ -107,11 +147,27 @@ def _contact_options(args: argparse.Namespace, voxels: bool) -> tuple[float | No
             check_length("contact_radius", args.contact_radius, zero=False))
 
 
+def _check_contact_bounds(args: argparse.Namespace, system, contact_distance: float | None,
+                          contact_radius: float | None) -> None:
+    """``--contact-distance`` and ``--contact-radius`` at most half the smallest window side: the periodic window
+    holds nothing farther, and a larger zone would only cost memory (a zone of radius 1e9 asks for terabytes)."""
+    half = 0.5 * float(min(system.box))
+    for key, value, text in (("contact_distance", contact_distance, args.contact_distance),
+                             ("contact_radius", contact_radius, args.contact_radius)):
+        if value is not None and value > half:
+            raise ConfigError(key, text, f"must be at most half the smallest window side ({half:g})")
+
+
 def run(args: argparse.Namespace) -> int:
-    """Validate every option first, then write each requested file; returns 0."""
+    """Validate every option first, then write each requested file; returns 0.
+
+    Refused before anything is read or written: an output that is the input state file or another output, and
+    an option that changes none of the outputs given (:data:`APPLIES_TO`).
+    """
     from engine.estimators import default_voxel_size
-    from engine.state import load_state, state_config
+    from engine.state import state_config
     from engine.voxel import check_image_memory, grid_shape
+    from fiberstudio.commands.common import load_state_file
     from fiberstudio.jobs import export as ex
     from fiberstudio.outputs import check_target
     from fiberstudio.scene import state_values
@@ -121,16 +177,20 @@ def run(args: argparse.Namespace) -> int:
     if not (voxel_outputs or tube_outputs or args.vtp or args.csv or args.abaqus):
         raise ConfigError("output", None,
                           "give at least one of --vtp, --csv, --stl, --ply, --tiff, --vti, --raw, --abaqus")
+    _check_files(args)
     contact_distance, contact_radius = _contact_options(args, bool(voxel_outputs or args.abaqus))
+    _check_applies(args)
     try:
-        sides = int(args.sides)
+        sides = DEFAULT_SIDES if args.sides is None else int(args.sides)
     except ValueError:
         sides = -1
     if not ex.MIN_SIDES <= sides <= ex.MAX_SIDES:
         raise ConfigError("sides", args.sides, f"must be an integer in [{ex.MIN_SIDES}, {ex.MAX_SIDES}]")
+    unit = DEFAULT_UNIT if args.unit is None else args.unit
     voxel_size = _voxel_size(args.voxel_size)
     shape = _shape(args.shape)
-    system, meta, arrays = load_state(args.state)
+    system, meta, arrays = load_state_file(args.state)
+    _check_contact_bounds(args, system, contact_distance, contact_radius)
     config = state_config(meta, default=None)  # the state's default contact distance; None without one
     if voxel_outputs or args.abaqus:
         if voxel_size is not None and shape is not None:
@@ -160,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {path} (tubes, {mode})")
     for fmt, path in voxel_outputs.items():
         info = ex.export_voxels(system, path, fmt, voxel_size=voxel_size, shape=shape, labels=args.labels,
-                                unit=args.unit, contacts=args.contacts, contact_distance=contact_distance,
+                                unit=unit, contacts=args.contacts, contact_distance=contact_distance,
                                 contact_radius=contact_radius, config=config)
         nx, ny, nz = info["shape_xyz"]
         marked = (f", {info['contacts']} contacts as {info['contact_label']} ({info['contact_voxels']} voxels)"

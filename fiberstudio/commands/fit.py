@@ -3,7 +3,8 @@
 Reads a CSV (``fiber_id,x,y,z[,radius]``) or a VTP of polylines (optional ``radius`` point array), estimates
 the model's parameters (`fiberstudio.jobs.fit.fit_centrelines`), writes the fitted config as TOML (atomically)
 and prints the table: measured, fitted, the calibration's random walk and a packed realization (default
-schedule ``auto``; ``--no-pack`` skips it). Bad input is one line ``error: <key>: <reason>`` and exit code 2.
+schedule ``auto``; ``--no-pack`` skips it). Bad input is one line ``error: <key>: <reason>`` and exit code 2, and so
+is ``-o`` naming the input file, or ``--radius`` for a file that has radii (it would change nothing).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import argparse
 import math
 import sys
 
-from fiberstudio.commands.common import UsageError, run_command, set_threads
+from fiberstudio.commands.common import UsageError, check_distinct_files, run_command, set_threads
 from fiberstudio.outputs import check_target
 
 HELP = "fit the model to measured fiber centre lines (CSV or VTP); write the fitted config"
@@ -28,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--window", nargs=3, metavar=("X", "Y", "Z"),
                    help="the sample's window sides (default: the VTP's window field, else the bounding box)")
     p.add_argument("--radius", metavar="R",
-                   help="the fibers' radius where the file has none (default: twice the median point spacing)")
+                   help="the fibers' radius for a file without radii (default: twice the median point spacing); "
+                        "refused for a file with a radius column or array")
     p.add_argument("--no-pack", action="store_true", help="do not pack a realization of the fitted config")
     p.add_argument("--seed", type=int, default=0, help="seed of the calibration, the config and the packing")
     p.add_argument("--threads", type=int, help="numba threads (results do not depend on it)")
@@ -52,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     radius = _positive(args.radius, "radius") if args.radius is not None else None
     if args.seed < 0:
         raise UsageError("seed", f"must be >= 0 (got {args.seed})")
+    check_distinct_files([("out", args.out)], [("the input centre lines", args.centrelines)])
     out = check_target(args.out, key="out")
     set_threads(args.threads)
     from engine.config import save_toml

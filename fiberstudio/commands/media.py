@@ -20,6 +20,9 @@ DEFAULT_MOVIE_EVERY = 10
 DEFAULT_MOVIE_SIZE = ("640", "480")
 DEFAULT_TILE = ("400", "400")
 DEFAULT_TURNTABLE_FRAMES = 72
+DEFAULT_TURNTABLE_FPS = 24.0
+#: most frames of a turntable: a tenth of a degree a frame, 2.5 minutes at 24 frames per second
+MAX_TURNTABLE_FRAMES = 3600
 
 
 # ----------------------------------------------------------------------------------------------- options
@@ -132,6 +135,7 @@ def run_render(args: argparse.Namespace) -> int:
                           "or --turntable SPIN.mp4")
     if args.gallery:
         check_image_path(args.gallery)
+    _check_needs(args)
     if args.columns is not None and args.columns < 1:
         raise ConfigError("columns", args.columns, "must be an integer >= 1")
     if args.workers is not None and args.workers < 1:
@@ -139,6 +143,7 @@ def run_render(args: argparse.Namespace) -> int:
     batch = collect(args.state)
     n = len(batch.items)
     single_file = args.output is not None and _names_a_file(args)
+    _check_render_files(args, batch, single_file)
     one_image = single_file and n == 1 and not batch.sweep and not args.gallery and not args.turntable
     if not one_image and (args.forces is not None or args.overlaps or args.fiber is not None):
         raise ConfigError("forces", None, "the force and overlap glyphs take one state file and -o FILE.png")
@@ -167,6 +172,40 @@ def run_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_needs(args: argparse.Namespace) -> None:
+    """Refuse the options of an output that is not asked for (``--turntable-frames`` without ``--turntable``,
+    ``--tile`` without ``--gallery``), and a frame count outside ``[1, MAX_TURNTABLE_FRAMES]``."""
+    for name, needs in (("turntable_frames", "turntable"), ("fps", "turntable"), ("tile", "gallery"),
+                        ("columns", "gallery")):
+        value = getattr(args, name)
+        if value is not None and not getattr(args, needs):
+            raise ConfigError(name.replace("_", "-"), " ".join(value) if isinstance(value, list) else value,
+                              f"needs --{needs} FILE")
+    frames = args.turntable_frames
+    if frames is not None and not 1 <= frames <= MAX_TURNTABLE_FRAMES:
+        raise ConfigError("turntable-frames", frames, f"must be an integer in [1, {MAX_TURNTABLE_FRAMES}] (frames "
+                          "of one orbit)")
+
+
+def _check_render_files(args: argparse.Namespace, batch: Any, single_file: bool) -> None:
+    """Refuse an output that is one of the states read or another output: ``-o`` (a file, or the
+    ``<name>.png`` images of a folder), ``--gallery``, ``--turntable``; and a state that is not an ``.npz``."""
+    from fiberstudio.commands.common import check_distinct_files, check_npz_file
+
+    outputs: list[tuple[str, Any]] = []
+    if args.output is not None:
+        if single_file:
+            outputs.append(("output", args.output))
+        else:  # a folder: gallery.render_batch writes <item name>.png into it
+            outputs += [("output", Path(args.output) / f"{it.name}.png") for it in batch.items
+                        if it.state is not None]
+    outputs += [("gallery", args.gallery), ("turntable", args.turntable)]
+    states = [it.state for it in batch.items if it.state is not None]
+    check_distinct_files(outputs, [("an input state file", s) for s in states])
+    for s in states:
+        check_npz_file(s)
+
+
 def _names_a_file(args: argparse.Namespace) -> bool:
     """``-o`` names an image file: a ``.png``/``.jpg``/``.jpeg`` name, or, for one state file (no glob, no folder)
     and no ``--gallery``/``--turntable``, any name with a suffix that is not a folder (a wrong suffix is then
@@ -184,7 +223,7 @@ def _names_a_file(args: argparse.Namespace) -> bool:
 def _render_one(args: argparse.Namespace, state: Path, options: Any) -> int:
     """``render STATE -o FILE.png``: one image of one state, with the force and overlap glyphs if asked; the
     state file is read once."""
-    from engine.state import load_state
+    from fiberstudio.commands.common import load_state_file
     from fiberstudio.jobs.render import check_image_path, render_system
     from fiberstudio.scene import state_values
 
@@ -195,7 +234,7 @@ def _render_one(args: argparse.Namespace, state: Path, options: Any) -> int:
         from fiberstudio.glyphs import parse_kinds
 
         kinds = parse_kinds(args.forces)
-    system, meta, arrays = load_state(state)
+    system, meta, arrays = load_state_file(state)
     overlay = None
     if glyphs:
         from fiberstudio.glyphs import system_overlay
@@ -210,7 +249,7 @@ def _render_one(args: argparse.Namespace, state: Path, options: Any) -> int:
 
 
 def _turntable(args: argparse.Namespace, batch: Any) -> int:
-    from engine.state import load_state
+    from fiberstudio.commands.common import load_state_file
     from fiberstudio.movie import check_fps, check_movie_path, write_turntable
     from fiberstudio.scene import state_values
 
@@ -220,10 +259,10 @@ def _turntable(args: argparse.Namespace, batch: Any) -> int:
     if args.output or args.gallery:
         raise ConfigError("turntable", str(args.turntable), "give -o or --gallery in a command of their own")
     frames = DEFAULT_TURNTABLE_FRAMES if args.turntable_frames is None else args.turntable_frames
-    fps = check_fps(args.fps, "fps")
+    fps = check_fps(DEFAULT_TURNTABLE_FPS if args.fps is None else args.fps, "fps")
     size = _pair(args.size, ("640", "480"), "size")
     options = render_options(args, size)
-    system, _meta, arrays = load_state(batch.items[0].state)
+    system, _meta, arrays = load_state_file(batch.items[0].state)
     vals = state_values(system, arrays)
     out = write_turntable(system, args.turntable, options, frames=frames, fps=fps, overlap=vals.get("overlap"),
                           force=vals.get("force"), quiet=args.quiet)

@@ -4,6 +4,11 @@ The suffix of FILE picks the format: ``.png``, or ``.jpg``/``.jpeg`` for JPEG; a
 Several states (files, globs, pack or sweep folders) give a folder of images (``-o FOLDER``) and/or a labelled
 gallery (``--gallery SHEET.png``) with one camera for all; ``--turntable SPIN.mp4`` a camera orbit of one state
 (`fiberstudio.commands.media`, ``docs/movies.md``).
+
+Refused before anything is written: an output that is a state file it reads or another output (``-o``, the
+images of ``-o FOLDER``, ``--gallery``, ``--turntable``), an option of an output not asked for
+(``--turntable-frames``/``--fps`` without ``--turntable``, ``--tile``/``--columns`` without ``--gallery``), more
+than ``MAX_TURNTABLE_FRAMES`` (3600) frames.
 """
 
 from __future__ import annotations
@@ -11,7 +16,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from fiberstudio.commands.media import add_gallery_arguments, add_view_arguments
+from fiberstudio.commands.media import (
+    DEFAULT_TURNTABLE_FRAMES,
+    MAX_TURNTABLE_FRAMES,
+    add_gallery_arguments,
+    add_view_arguments,
+)
 
 HELP = "render state files off-screen to PNG (or JPEG), a gallery or a turntable movie"
 
@@ -39,8 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="render on N Dask workers (1: serially; default: one worker per core from 4 "
                         "states, 500,000 balls in all and 4 cores)")
     p.add_argument("--turntable", metavar="SPIN.mp4", help="a movie of the camera orbiting one state (.mp4 or .gif)")
-    p.add_argument("--turntable-frames", type=int, metavar="N", help="frames of the orbit (default 72)")
-    p.add_argument("--fps", type=float, default=24.0, metavar="F", help="frames per second of --turntable (24)")
+    p.add_argument("--turntable-frames", type=int, metavar="N",
+                   help=f"frames of the orbit, 1 to {MAX_TURNTABLE_FRAMES} (default {DEFAULT_TURNTABLE_FRAMES})")
+    p.add_argument("--fps", type=float, metavar="F", help="frames per second of --turntable (default 24)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from engine.config import Config
+from engine.errors import ConfigError
 from engine.fitting import Centrelines, FitEstimates, fit, measure, system_lines
 from engine.tensor import beta_tensor
 
@@ -94,12 +95,45 @@ def load_source(source: Any) -> Centrelines:
     if isinstance(source, (str, os.PathLike)):
         from fiberstudio.centrelines import read_centrelines
 
-        return read_centrelines(source)
+        try:
+            return read_centrelines(source)
+        except ConfigError as e:
+            if not e.reason.startswith("cannot read the points:"):
+                raise
+            # numpy's parser: a row counted without the header and blank lines, and numpy's own advice
+            problem = _csv_problem(source)
+            reason = f"cannot read the points: {problem}" if problem else e.reason.split("; use `usecols`")[0]
+            raise ConfigError(e.key, e.value, reason) from None
     items = list(source)
     pairs = [isinstance(it, tuple) and len(it) == 2 for it in items]
     if items and all(pairs):
         return Centrelines.from_arrays([it[0] for it in items], [it[1] for it in items], name="centrelines")
     return Centrelines.from_arrays(items, name="centrelines")
+
+
+def _csv_problem(path: str | os.PathLike[str]) -> str | None:
+    """The first row of a centre-line CSV that numpy cannot parse, as ``line N: ...`` (lines counted in the file,
+    blank and ``#`` lines included, as `fiberstudio.centrelines.read_csv` counts them); None if none is found."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            lines = fh.read().splitlines()
+    except (OSError, UnicodeDecodeError):
+        return None
+    rows = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(rows) < 2:
+        return None
+    n_cols = len(rows[0][1].split(","))
+    for no, ln in rows[1:]:
+        cells = ln.split(",")
+        if len(cells) != n_cols:
+            return (f"line {no}: {len(cells)} values where the header names {n_cols} columns (a truncated or "
+                    "malformed row)")
+        for c in cells:
+            try:
+                float(c)
+            except ValueError:
+                return f"line {no}: {c.strip()!r} is not a number"
+    return None
 
 
 def fit_centrelines(source: str | os.PathLike[str] | Sequence | Centrelines, window: Sequence[float] | None = None,
@@ -122,7 +156,8 @@ def fit_centrelines(source: str | os.PathLike[str] | Sequence | Centrelines, win
         Called with the stage (``measuring``, ``calibrating kappa``, ``fitted``, ``packing``, ``done``) and its
         fraction; True: a progress bar on stderr (:class:`StageBar`); None or False: none.
     radius : float, optional
-        The fibers' radius where the source has none (default: twice the median point spacing).
+        The fibers' radius for a source without radii (default: twice the median point spacing); refused for a
+        source with radii, where it would change nothing.
 
     Returns
     -------
@@ -138,6 +173,9 @@ def fit_centrelines(source: str | os.PathLike[str] | Sequence | Centrelines, win
     elif progress is False:
         progress = None
     lines = load_source(source)
+    if radius is not None and lines.r is not None:
+        raise ConfigError("radius", radius, f"{lines.name} has radii of its own (a radius column or point array); "
+                          "the radius applies only to centre lines without them: leave it out")
     est: FitEstimates = fit(lines, window, seed=seed, radius=radius, progress=progress)
     packed = _pack(est, progress) if pack else None
     if progress is not None:

@@ -10,7 +10,10 @@ Every realization (one point, one seed) is one ``pack`` job: it writes its own
 folder ``OUT/runs/<point-id>-seed<k>/`` exactly as ``fiberstudio pack`` does.
 ``OUT/results.csv`` has one row per realization and is rewritten atomically
 each time a result arrives. A rerun skips finished realizations and resumes
-unfinished ones from their checkpoint.
+unfinished ones from their checkpoint. A sweep is refused (before anything is
+written) where it would lose another sweep's results: ``OUT/results.csv``
+lists realizations it does not have, or a finished realization's folder holds
+another config (:func:`survey`; ``overwrite=True`` / ``--overwrite`` goes on).
 
 The jobs run on ``dask.distributed``: an embedded ``LocalCluster`` of process
 workers by default, or an existing cluster given by its scheduler address.
@@ -391,21 +394,81 @@ def realization_state(run_dir: str | Path, cfg: Config) -> str:
     ``resume``: same config, not done, and ``checkpoint.npz`` is present.
     ``fresh``: anything else (no folder, another config, no checkpoint).
     """
-    rd = Path(run_dir)
+    return _realization_state(Path(run_dir), cfg)[0]
+
+
+def _realization_state(rd: Path, cfg: Config) -> tuple[str, bool]:
+    """:func:`realization_state`, and whether the folder holds a finished packing of another config (which a
+    fresh run would replace)."""
     try:
         old = load_toml(rd / "config.toml")
     except ConfigError:
-        return "fresh"
-    if old != cfg:
-        return "fresh"
+        return "fresh", False
     rep = _read_report(rd)
+    if old != cfg:
+        return "fresh", rep is not None and rep.get("status") in FINISHED
     # a report with an ``error`` (its end step failed; the packed state was kept) is not a finished run
     if (rep is not None and rep.get("status") in FINISHED and rep.get("seed") == cfg.seed and "error" not in rep
             and (rd / "state.npz").exists() and (rd / "history.csv").exists()):
-        return "done"
+        return "done", False
     from fiberstudio.jobs.pack import CHECKPOINT
 
-    return "resume" if (rd / CHECKPOINT).exists() else "fresh"
+    return ("resume" if (rd / CHECKPOINT).exists() else "fresh"), False
+
+
+def _held_run_ids(outp: Path) -> tuple[list[str] | None, str | None]:
+    """The realizations whose results ``OUT/results.csv`` holds (a row that ran, or whose folder exists), or
+    why it is not a sweep's results table; ``([], None)`` without one."""
+    table = outp / RESULTS
+    if not table.exists():
+        return [], None
+    try:
+        with open(table, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        return None, f"{RESULTS} cannot be read ({getattr(e, 'strerror', None) or e})"
+    if rows and not {"run_dir", "status"} <= set(rows[0]):
+        return None, f"{RESULTS} is not a sweep's results table (no run_dir or status column)"
+    held = []
+    for r in rows:
+        rd = str(r.get("run_dir") or "")
+        name = rd[len("runs/"):] if rd.startswith("runs/") else rd
+        if name and (r.get("status") not in ("", "pending", None) or (outp / "runs" / name).is_dir()):
+            held.append(name)
+    return held, None
+
+
+def survey(sweep: Sweep, out: str | Path) -> tuple[dict[str, str], str | None]:
+    """Each realization's state in ``OUT`` (:func:`realization_state`), and why writing ``sweep`` there would
+    lose another sweep's results (None: it would not).
+
+    A rerun of the same sweep, or of the sweep extended (more values, more seeds), loses nothing. Refused:
+    ``OUT/results.csv`` lists realizations this sweep does not have (a rerun would drop them from it), a
+    finished realization's folder holds another config (it would be packed again from scratch), or
+    ``OUT/results.csv`` is not a sweep's results table.
+    """
+    outp = Path(out)
+    runs = outp / "runs"
+    states: dict[str, str] = {}
+    replaced: list[str] = []
+    for rz in sweep.realizations:
+        st, other = _realization_state(runs / rz.run_id, rz.config)
+        states[rz.run_id] = st
+        if other:
+            replaced.append(rz.run_id)
+    held, bad = _held_run_ids(outp)
+    if bad is not None:
+        return states, f"{bad}; give another -o OUT, or --overwrite to replace it"
+    gone = [rid for rid in held or [] if rid not in states]
+    if gone:
+        return states, (f"holds the results of another sweep: {len(gone)} of the {len(held or [])} realizations "
+                        f"of its {RESULTS} are not in this sweep (e.g. runs/{gone[0]}); give another -o OUT, or "
+                        f"--overwrite to replace its {RESULTS} and sweep.toml (the run folders are kept)")
+    if replaced:
+        return states, (f"holds {len(replaced)} finished realizations of another configuration, which this "
+                        f"sweep would pack again from scratch (e.g. runs/{replaced[0]}: its config.toml differs "
+                        "from this sweep's); give another -o OUT, or --overwrite to replace them")
+    return states, None
 
 
 def _clean_run_dir(rd: Path) -> None:
@@ -608,6 +671,97 @@ def _have_bokeh() -> bool:
     return True
 
 
+def check_dashboard(address: str | None) -> str | None:
+    """The LocalCluster dashboard address ``[HOST]:PORT`` (or ``PORT``) checked, or None for no dashboard.
+
+    ``none``, ``off`` and ``""`` turn the dashboard off; ``:0`` picks a free port. HOST must be a name or
+    address of this machine (it is resolved, and a socket bound to it); a port already taken is left to Dask,
+    which then picks a free one.
+
+    Raises
+    ------
+    engine.errors.ConfigError
+        Key ``dashboard``: not ``[HOST]:PORT``, a port outside ``[0, 65535]``, a host that is unknown or not
+        this machine's.
+    """
+    if address is None:
+        return None
+    text = str(address).strip()
+    if text.lower() in ("none", "off", ""):
+        return None
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "", text
+    form = "must be [HOST]:PORT (':8787', ':0' for a free port, 'localhost:8787') or none"
+    if not port.isdigit():
+        raise ConfigError("dashboard", text, form)
+    if int(port) > 65535:
+        raise ConfigError("dashboard", text, f"port {int(port)} is not a TCP port (0 to 65535; 0: a free one)")
+    if host:
+        try:
+            family, kind, proto, _name, addr = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)[0]
+        except (socket.gaierror, UnicodeError) as e:
+            raise ConfigError("dashboard", text, f"unknown host {host!r} ({getattr(e, 'strerror', None) or e}); "
+                              "give a name or address of this machine, or :PORT") from None
+        try:
+            with socket.socket(family, kind, proto) as sk:
+                sk.bind((addr[0], 0))
+        except OSError as e:
+            raise ConfigError("dashboard", text, f"cannot listen on {host!r}, not an address of this machine "
+                              f"({e.strerror or e})") from None
+    return f"{host}:{int(port)}"
+
+
+def check_scheduler(address: str | None) -> str | None:
+    """``--scheduler``: a scheduler file (``.json``, or any existing file) must exist and be a file; an address
+    (``tcp://host:8786``) is left to Dask, which names what is wrong with it when it connects.
+
+    Raises
+    ------
+    engine.errors.ConfigError
+        Key ``scheduler``: a scheduler file that does not exist, or a folder.
+    """
+    if not address:
+        return address
+    p = Path(address)
+    if p.is_dir():
+        raise ConfigError("scheduler", address, "is a folder; give a scheduler file (.json) or an address "
+                          "tcp://host:8786")
+    if address.endswith(".json") and not p.exists():
+        raise ConfigError("scheduler", address, "the scheduler file does not exist (dask scheduler "
+                          "--scheduler-file writes it); or give an address tcp://host:8786")
+    return address
+
+
+@contextmanager
+def _children_ignore_interrupts() -> Iterator[None]:
+    """SIGINT ignored while the LocalCluster starts its worker processes, which inherit that: a Ctrl-C (sent to
+    the whole process group) then stops this process alone, which closes the cluster, instead of every worker
+    printing its own KeyboardInterrupt traceback. A Ctrl-C during those few seconds of the start is lost. A no-op
+    outside the main thread (no signal handling there); workers Dask restarts later (after one died) do not
+    inherit it."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def quiet_dask() -> None:
+    """No more log lines from ``distributed`` (and tornado, under it) in this process: what it logs while a
+    cluster is torn down after a Ctrl-C (closed comms, cancelled tasks) is noise, not news."""
+    import logging
+
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 @contextmanager
 def dask_client(*, workers: int | None = None, scheduler: str | None = None, threads: int | None = None,
                 dashboard: str | None = ":8787", echo: Callable[[str], None] = print) -> Iterator[Any]:
@@ -615,7 +769,14 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, thr
 
     The LocalCluster has ``workers`` process workers with one Dask thread each
     and ``threads`` numba threads each (``NUMBA_NUM_THREADS`` in the worker
-    environment). It is closed on exit; an external cluster is left running.
+    environment); its workers ignore SIGINT (:func:`_children_ignore_interrupts`). It is closed on exit, after
+    a Ctrl-C without Dask's log lines (:func:`quiet_dask`); an external cluster is left running.
+
+    Raises
+    ------
+    engine.errors.ConfigError
+        Key ``dashboard`` (a bad address, :func:`check_dashboard`), ``scheduler`` (a missing scheduler file,
+        a scheduler that cannot be reached) or ``dask`` (a LocalCluster that does not start).
     """
     import logging
 
@@ -623,8 +784,9 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, thr
 
     cluster = None
     if scheduler:
+        check_scheduler(scheduler)
         try:
-            if scheduler.endswith(".json") and os.path.exists(scheduler):
+            if scheduler.endswith(".json") or os.path.isfile(scheduler):
                 client = Client(scheduler_file=scheduler, timeout="30s")
             else:
                 client = Client(scheduler, timeout="30s")
@@ -639,8 +801,18 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, thr
             dashboard = None
         env = {"NUMBA_NUM_THREADS": str(threads or 1), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                "OPENBLAS_NUM_THREADS": "1"}
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=dashboard, env=env, silence_logs=logging.ERROR)
+        dashboard = check_dashboard(dashboard)
+        try:
+            with _children_ignore_interrupts():
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=dashboard, env=env, silence_logs=logging.ERROR)
+        except (RuntimeError, OSError, TimeoutError) as e:  # "Cluster failed to start: ...", from a socket error
+            cause = e.__cause__ or e
+            if dashboard is not None and isinstance(cause, OSError):
+                raise ConfigError("dashboard", dashboard, f"the LocalCluster cannot serve its dashboard there "
+                                  f"({cause}); give another address, :0 or none") from None
+            raise ConfigError("dask", None, f"the LocalCluster failed to start ({type(cause).__name__}: "
+                              f"{cause})") from None
         client = Client(cluster)
         echo(f"dask: LocalCluster with {workers} process workers x {threads or 1} numba threads "
              f"at {cluster.scheduler_address}")
@@ -653,6 +825,9 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, thr
         else:
             echo(f"dask: dashboard {client.dashboard_link}")
         yield client
+    except KeyboardInterrupt:
+        quiet_dask()  # the cluster closes below; the caller says "interrupted"
+        raise
     finally:
         client.close()
         if cluster is not None:
@@ -661,7 +836,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, thr
 
 def run_sweep(sweep: Sweep, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
               threads: int | None = None, dashboard: str | None = ":8787", quiet: bool = False,
-              echo: Callable[[str], None] | None = None) -> SweepResult:
+              echo: Callable[[str], None] | None = None, overwrite: bool = False) -> SweepResult:
     """Run every unfinished realization of ``sweep`` and write ``OUT/results.csv``.
 
     Parameters
@@ -685,6 +860,15 @@ def run_sweep(sweep: Sweep, out: str | Path, *, workers: int | None = None, sche
         Dashboard address of the LocalCluster (``:0`` picks a free port; None: off).
     quiet : bool
         No progress bar and no messages.
+    overwrite : bool
+        Run even where ``OUT`` holds another sweep's results (:func:`survey`): its ``results.csv`` and
+        ``sweep.toml`` are replaced, finished realizations of another config are packed again; the run folders
+        of realizations not in ``sweep`` are kept.
+
+    Raises
+    ------
+    engine.errors.ConfigError
+        Key ``out``: ``OUT`` holds another sweep's results (without ``overwrite``); nothing is written then.
     """
     from fiberstudio.jobs.pack import prepare_out
 
@@ -694,16 +878,21 @@ def run_sweep(sweep: Sweep, out: str | Path, *, workers: int | None = None, sche
 
     lock = acquire(outp, "fiberstudio sweep", echo=None if quiet else say)  # one writer per folder
     try:
-        return _run_sweep_locked(sweep, outp, say, workers=workers, scheduler=scheduler, threads=threads,
+        states, problem = survey(sweep, outp)
+        if problem is not None:
+            if not overwrite:
+                raise ConfigError("out", None, f"{out} {problem}")
+            say(f"sweep: --overwrite: {outp} {problem.split(';')[0]}: replacing them")
+        return _run_sweep_locked(sweep, outp, say, states, workers=workers, scheduler=scheduler, threads=threads,
                                  dashboard=dashboard, quiet=quiet)
     finally:
         lock.release()
 
 
-def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], *, workers: int | None,
-                      scheduler: str | None, threads: int | None, dashboard: str | None,
+def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], states: dict[str, str], *,
+                      workers: int | None, scheduler: str | None, threads: int | None, dashboard: str | None,
                       quiet: bool) -> SweepResult:
-    """The body of :func:`run_sweep`, run while ``outp`` is locked."""
+    """The body of :func:`run_sweep`, run while ``outp`` is locked; ``states`` are :func:`survey`'s."""
     runs = outp / "runs"
     runs.mkdir(exist_ok=True)
     if sweep.text:
@@ -715,7 +904,7 @@ def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], *, w
     n_resume = 0
     for rz in sweep.realizations:
         rd = runs / rz.run_id
-        st = realization_state(rd, rz.config)
+        st = states[rz.run_id]
         if st == "done":
             res = row_from_report(_read_report(rd) or {})
             res["action"] = "skipped"
@@ -830,4 +1019,5 @@ def dry_run(sweep: Sweep, out: str | Path | None = None) -> list[dict]:
 
 
 __all__ = ["Sweep", "Realization", "SweepResult", "load_sweep", "loads_sweep", "parse_sweep", "run_one",
-           "run_sweep", "realization_state", "dask_client", "dry_run", "point_id"]
+           "run_sweep", "realization_state", "survey", "dask_client", "check_dashboard", "check_scheduler",
+           "quiet_dask", "dry_run", "point_id"]

@@ -242,6 +242,14 @@ def test_sweep_runs_in_process_and_each_run_is_a_pack_folder(fs, tmp_path):
         assert run.config.orientation.beta == row["orientation.beta"] and run.config.seed == row["seed"]
     again = fs.sweep(spec, tmp_path / "sw", progress=False)
     assert again.ran == 0 and again.skipped == 4
+    # another sweep into that folder is refused, and goes through with overwrite=True
+    other = {**spec, "grid": {"orientation.beta": [3.0]}, "seeds": [1]}
+    before = (sw.out / "results.csv").read_bytes()
+    with pytest.raises(fs.ConfigError):
+        fs.sweep(other, tmp_path / "sw", progress=False)
+    assert (sw.out / "results.csv").read_bytes() == before
+    third = fs.sweep(other, tmp_path / "sw", progress=False, overwrite=True)
+    assert len(third.rows) == 1 and third.rows[0]["orientation.beta"] == 3.0
     with pytest.raises(fs.ConfigError):
         fs.sweep(spec, tmp_path / "sw", workers=-1)
     with pytest.raises(fs.ConfigError) as e:

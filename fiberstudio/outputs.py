@@ -107,3 +107,14 @@ def vtk_quiet() -> Iterator[None]:
         yield
     finally:
         vtkObject.SetGlobalWarningDisplay(prev)
+
+
+def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """Whether two paths name the same file: the same existing file (links included), or the same resolved name."""
+    pa, pb = Path(a), Path(b)
+    try:
+        if pa.exists() and pb.exists():
+            return os.path.samefile(pa, pb)
+    except OSError:
+        pass
+    return os.path.normcase(os.path.realpath(pa)) == os.path.normcase(os.path.realpath(pb))

@@ -128,17 +128,6 @@ def run_command(register: Callable[[argparse._SubParsersAction], None], name: st
 # ---------------------------------------------------------------- inputs and outputs
 
 
-def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
-    """Whether two paths name the same file: the same existing file (links included), or the same resolved name."""
-    pa, pb = Path(a), Path(b)
-    try:
-        if pa.exists() and pb.exists():
-            return os.path.samefile(pa, pb)
-    except OSError:
-        pass
-    return os.path.normcase(os.path.realpath(pa)) == os.path.normcase(os.path.realpath(pb))
-
-
 def check_distinct_files(outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
                          inputs: Iterable[tuple[str, str | os.PathLike[str] | None]] = ()) -> None:
     """Refuse, before anything is written, an output that is one of the inputs or another output.
@@ -158,6 +147,8 @@ def check_distinct_files(outputs: Iterable[tuple[str, str | os.PathLike[str] | N
         Keyed by the option of the later output: ``<path> is the input ...`` or ``<path> is also written by
         --<option>``.
     """
+    from fiberstudio.outputs import same_file
+
     ins = [(what, p) for what, p in inputs if p is not None]
     seen: list[tuple[str, str | os.PathLike[str]]] = []
     for key, path in outputs:

@@ -217,17 +217,11 @@ def acquire(out: str | Path, command: str, *, echo: Callable[[str], None] | None
         os.close(fd)  # locked a file its holder had just removed: start again with the new one
     else:
         raise ConfigError(str(outp), None, "cannot lock the output folder: the lock file keeps changing")
-    old = _read(fd)
-    record = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(), "command": command,
-              "argv": list(sys.argv)}
-    data = json.dumps(record).encode("utf-8")
-    with contextlib.suppress(OSError):  # the record is for people; a full disk must not cost the lock
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, data, 0)
-        os.fsync(fd)
-    lock = OutputLock(outp, fd, record, old if old and old.get("pid") != os.getpid() else None)
-    with _GUARD:
-        _HELD[key] = lock
+    try:
+        lock = _hold(outp, fd, command, key)
+    except BaseException:  # an interrupt (Ctrl-C) before the caller has the lock: leave no lock file behind
+        _drop(path, fd, key)
+        raise
     if lock.took_over is not None:
         rec = lock.took_over
         local = rec.get("host") in (None, socket.gethostname())
@@ -235,6 +229,36 @@ def acquire(out: str | Path, command: str, *, echo: Callable[[str], None] | None
         (echo or _stderr)(f"note: {outp}: took over the lock of process {rec['pid']} "
                           f"({rec.get('command') or 'another process'}{_since(rec)}; {state})")
     return lock
+
+
+def _hold(outp: Path, fd: int, command: str, key: str) -> OutputLock:
+    """Write this holder's record into the locked file ``fd`` and register the lock (:func:`acquire`)."""
+    old = _read(fd)
+    record = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(), "command": command,
+              "argv": list(sys.argv)}
+    data = json.dumps(record).encode("utf-8")
+    with contextlib.suppress(OSError):  # the record is for people; a full disk must not cost the lock
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, data, 0)
+        os.fsync(fd)  # may take a while on a busy disk: an interrupt is often here
+    lock = OutputLock(outp, fd, record, old if old and old.get("pid") != os.getpid() else None)
+    with _GUARD:
+        _HELD[key] = lock
+    return lock
+
+
+def _drop(path: Path, fd: int, key: str) -> None:
+    """Undo a half-taken lock: forget it, remove the lock file (if it is still the one locked) and close it."""
+    with _GUARD:
+        mine = _HELD.get(key)
+        if mine is not None and mine.fd == fd:
+            _HELD.pop(key, None)
+            mine.fd = None
+    with contextlib.suppress(OSError):
+        if os.path.samestat(os.fstat(fd), os.stat(path)):
+            os.unlink(path)
+    with contextlib.suppress(OSError):
+        os.close(fd)
 
 
 def _since(rec: dict[str, Any]) -> str:

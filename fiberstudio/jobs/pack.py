@@ -6,22 +6,36 @@ imports Qt.
 Outputs in ``OUT/`` (SPEC 5): ``config.toml`` (fully resolved, with the seed),
 ``state.npz``, ``report.json``, ``history.csv``, ``snapshot.png``, and with
 checkpoints ``checkpoint.npz`` (the state every N steps, written atomically).
+
+The folder never mixes two runs: a fresh run leaves ``OUT`` as it is until it has something to keep (its first
+checkpoint, or its results at the end); then, at once, the earlier run's files are removed and this run's
+``config.toml`` written (:class:`_NewRun`). An interrupt (SIGINT, or SIGTERM in the ``pack`` command) becomes
+:class:`PackInterrupted`, whose text says what ``OUT`` holds and how to resume it.
+
+The ``pack`` command also passes an :class:`OutputGuard`: its rules for the output paths and the folder
+(:func:`check_paths`, :func:`check_folder`), which sweeps and the Python API do not need.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
+import os
+import shlex
+import signal
 import sys
+import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from engine.config import Config, load_toml, save_toml
+from engine.config import Config, dumps_toml, load_toml, save_toml
 from engine.errors import ConfigError, StateError
 from engine.files import remove_stale_temporaries, write_json
 from engine.packer import Packer
@@ -29,8 +43,9 @@ from engine.randomwalk import random_walk
 from engine.report import build_report, density_warning, write_history_csv
 from engine.runner import Observer, Runner
 from engine.schedule import schedule_of
-from engine.status import Status
-from fiberstudio.outputs import check_target, probe_folder
+from engine.status import STATUSES, Status
+from fiberstudio.jobs.lock import LOCK_NAME
+from fiberstudio.outputs import check_target, probe_folder, same_file
 from fiberstudio.progress import ProgressBar
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED = 0, 2, 3
@@ -40,6 +55,10 @@ SNAPSHOT = "snapshot.png"
 CONTACTS = "contacts.csv"  # the contacts CSV's name in a sweep's realization folder
 OPTIONAL_OUTPUTS = (SNAPSHOT, "fibers.vtp", "fibers.csv", "fibers.stl", "fibers.ply", "fibers.tif", "fibers.vti",
                     "fibers.raw", "fibers.raw.json", CONTACTS)
+#: the files of a run (besides the optional outputs), in the order a finished run writes them; report.json last
+RUN_FILES = ("config.toml", "state.npz", "history.csv", "report.json")
+#: every name pack itself writes (or removes) in OUT: no other output path may be one of them
+OWN_NAMES = (*RUN_FILES, CHECKPOINT, *OPTIONAL_OUTPUTS, LOCK_NAME)
 
 
 def exit_code(status: str) -> int:
@@ -54,6 +73,50 @@ class PackResult:
     out: Path
     packer: Packer
     runner: Runner | None = None
+
+
+@dataclass(frozen=True)
+class OutputGuard:
+    """The ``pack`` command's rules for its paths and its output folder (:func:`check_paths`, :func:`check_folder`).
+
+    Attributes
+    ----------
+    inputs : mapping of str to path
+        The files the run reads, by option (``{"config": "my.toml", "schedule": "rounds.toml"}``).
+    outputs : mapping of str to path
+        The output files given by the user besides ``OUT``, by option (``{"movie": "pack.mp4"}``; ``run_pack``'s
+        ``contacts`` is added to them).
+    overwrite : bool
+        ``--overwrite``: start afresh in a folder that holds a resumable run or files of no Fiber Studio run.
+    """
+
+    inputs: Mapping[str, str | Path] = field(default_factory=dict)
+    outputs: Mapping[str, str | Path] = field(default_factory=dict)
+    overwrite: bool = False
+
+
+class PackInterrupted(KeyboardInterrupt):
+    """A run stopped by an interrupt (SIGINT; SIGTERM in the ``pack`` command), as the interrupt it is.
+
+    Its text (``str(e)``, also :attr:`text`) says where the run stopped and what ``OUT`` holds now, and, when it
+    holds a checkpoint to go on from, the ``fiberstudio pack --resume OUT`` command; the original interrupt is
+    its ``__cause__``.
+    """
+
+    def __init__(self, out: Path, text: str) -> None:
+        self.out = out
+        self.text = text
+        super().__init__(text)
+
+
+@dataclass
+class _Progress:
+    """Where a run stands, for the line of an interruption: its runner once the random walk (or the checkpoint)
+    is there, whether the earlier run in OUT was replaced by this one, whether the results are being written."""
+
+    runner: Runner | None = None
+    started: bool = False
+    writing: bool = False
 
 
 @dataclass
@@ -129,15 +192,82 @@ class StepProgress(Observer):
 
 
 class _Checkpoints(Observer):
-    """Writes ``checkpoint.npz`` (the state and the runner's position) every ``every`` steps."""
+    """Writes ``checkpoint.npz`` (the state and the runner's position) every ``every`` steps; before the first one,
+    ``begin`` (a fresh run's :class:`_NewRun`) replaces the earlier run in the folder, in one uninterrupted step
+    with that checkpoint."""
 
-    def __init__(self, path: Path, every: int, start: int) -> None:
+    def __init__(self, path: Path, every: int, start: int, begin: _NewRun | None = None) -> None:
         self.path, self.every, self.last = path, int(every), int(start)
+        self.begin = begin
 
     def step(self, runner: Runner, rec) -> None:
         if self.every and runner.packer.step_count - self.last >= self.every:
-            _write(self.path, lambda: runner.save(str(self.path)))
+            begin = self.begin if self.begin is not None and not self.begin.done else None
+            with _uninterrupted() if begin is not None else contextlib.nullcontext():
+                if begin is not None:
+                    begin()
+                _write(self.path, lambda: runner.save(str(self.path)))
             self.last = runner.packer.step_count
+
+
+class _NewRun:
+    """Replaces the earlier run in ``outp`` by this one, once: removes the earlier run's files (its results, its
+    checkpoint, its optional outputs and the user's own output files in the folder, ``extra``), then writes this
+    run's ``config.toml``. Called when the run first has something to keep (its first checkpoint, or its
+    results), so that an interrupted run before that leaves the folder as it was, and never a mix of the two."""
+
+    def __init__(self, outp: Path, cfg: Config, extra: Sequence[Path] = (), progress: _Progress | None = None) -> None:
+        self.outp, self.cfg, self.extra = outp, cfg, tuple(extra)
+        self.progress = progress
+        self.done = False
+
+    def __call__(self) -> None:
+        if self.done:
+            return
+        with _uninterrupted():
+            # report.json first: from then on the folder no longer claims a finished run
+            names = ("report.json", "state.npz", "history.csv", CHECKPOINT, *OPTIONAL_OUTPUTS)
+            for p in (*(self.outp / n for n in names), *self.extra):
+                _remove(p)
+            _write(self.outp / "config.toml", lambda: save_toml(self.cfg, self.outp / "config.toml"))
+            self.done = True
+            if self.progress is not None:
+                self.progress.started = True
+
+
+def _remove(path: Path) -> None:
+    """Remove an earlier run's file (a folder of that name is left alone); a file that stays is one error."""
+    try:
+        if not path.is_dir():
+            path.unlink(missing_ok=True)
+    except OSError as e:
+        raise ConfigError(str(path), None, f"cannot remove the earlier run's file: {e.strerror or e}") from None
+
+
+@contextlib.contextmanager
+def _uninterrupted() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM (those a Python handler takes) until the block is done, then raise as their
+    handler would: a step of the output folder that must not be cut in two (the earlier run removed, this run's
+    config.toml and first checkpoint written). Outside the main thread no handler can be set: the block runs as
+    it is. An exception of the block wins over a held signal."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[tuple[int, Any]] = []
+    old: dict[int, Callable] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            old[sig] = handler
+            signal.signal(sig, lambda signum, frame: held.append((signum, frame)))
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if held:
+        signum, frame = held[0]
+        old[signum](signum, frame)
 
 
 class _Callback(Observer):
@@ -191,6 +321,195 @@ def check_outputs(outp: Path, names: list[str]) -> None:
         raise ConfigError(str(outp), None, f"cannot write in the output folder: {e.strerror or e}") from None
 
 
+def _resolved(path: str | Path) -> Path:
+    return Path(os.path.realpath(os.path.expanduser(str(path))))
+
+
+def _option(key: str) -> str:
+    return "CONFIG.toml" if key == "config" else f"--{key}"
+
+
+def check_paths(out: str | Path, inputs: Mapping[str, str | Path | None],
+                outputs: Mapping[str, str | Path | None]) -> None:
+    """Refuse, before anything is written, an output path that would overwrite an input, another output, or a
+    file pack itself writes (or removes) in ``out``.
+
+    Parameters
+    ----------
+    out : path
+        The output folder (it need not exist yet).
+    inputs : mapping of str to path or None
+        The files the run reads, by option (``config``, ``schedule``); an input may be no file pack writes in
+        ``out`` but ``config.toml`` (:func:`check_folder` decides on that one).
+    outputs : mapping of str to path or None
+        The user's output files, by option (``contacts``, ``movie``); None: not given. ``contacts`` may be
+        ``out/contacts.csv``, the name a sweep gives it.
+
+    Raises
+    ------
+    ConfigError
+        Keyed by the option, naming the path and what it would overwrite.
+    """
+    folder = _resolved(out)
+    seen: list[tuple[str, Path]] = []
+    for key, path in inputs.items():
+        if path is None:
+            continue
+        p = _resolved(path)
+        if p.parent == folder and p.name in OWN_NAMES and p.name != "config.toml":
+            raise ConfigError(key, None, f"{path} is {p.name}, a file pack itself writes (or removes) in the output "
+                                         f"folder {out}: move it out of the folder, or give another -o folder")
+        seen.append((key, p))
+    for key, path in outputs.items():
+        if path is None:
+            continue
+        p = _resolved(path)
+        for other, q in seen:
+            if same_file(p, q):
+                what = "the input config" if other == "config" else f"the {_option(other)} file"
+                verb = "read by this run" if other in inputs else "written by this run too"
+                raise ConfigError(key, None, f"{path} is also {what} ({verb}); give {_option(key)} a path of its own")
+        own = tuple(n for n in OWN_NAMES if not (key == "contacts" and n == CONTACTS))
+        if p.parent == folder and p.name in own:
+            raise ConfigError(key, None, f"{path} would overwrite {p.name}, a file pack itself writes (or removes) "
+                                         f"in the output folder {out}; give {_option(key)} another file name")
+        seen.append((key, p))
+
+
+def _run_report(outp: Path) -> dict | None:
+    """The ``report.json`` of a pack run in ``outp`` (a JSON object with a known status), else None."""
+    try:
+        rep = json.loads((outp / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return rep if isinstance(rep, dict) and rep.get("status") in STATUSES else None
+
+
+def _checkpoint_step(ck: Path) -> int | None:
+    """The step of a checkpoint (its metadata only), None when it cannot be read."""
+    try:
+        with np.load(ck, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta_json"]))
+        return int(meta["step"])
+    except Exception:  # any damage: the step is only shown
+        return None
+
+
+def _resumable(outp: Path, rep: dict | None) -> bool:
+    """``outp`` holds a checkpoint that a ``--resume`` would go on from: of a run that did not finish (no report,
+    or one older than the checkpoint), that failed in its end step, or that ended without a usable result."""
+    ck = outp / CHECKPOINT
+    if not ck.is_file():
+        return False
+    if rep is None or "error" in rep or not Status(rep["status"]).ok:
+        return True
+    try:
+        return ck.stat().st_mtime_ns > (outp / "report.json").stat().st_mtime_ns
+    except OSError:
+        return True
+
+
+def _foreign_entries(outp: Path, exempt: Sequence[Path]) -> list[str]:
+    """The entries of ``outp`` that make it a non-empty folder: all but hidden ones (pack never writes, replaces
+    or removes a dot file but its own lock and temporaries) and the run's own inputs and output files."""
+    names = []
+    for p in sorted(outp.iterdir()):
+        if p.name.startswith(".") or any(same_file(_resolved(p), e) for e in exempt):
+            continue
+        names.append(p.name + ("/" if p.is_dir() else ""))
+    return names
+
+
+def check_folder(outp: Path, cfg: Config | None, guard: OutputGuard, *, resume: bool) -> None:
+    """The ``pack`` command's rules for its output folder, checked under its lock before anything is written.
+
+    * ``--resume OUT`` needs ``OUT/checkpoint.npz`` (without one it would pack from the start again).
+    * The input config may be ``OUT/config.toml`` only if pack would write it unchanged (a finished run's own
+      resolved config, packed again in its folder); its ``--overwrite`` does not change that.
+    * Without ``--overwrite``: a folder holding a run to go on from (:func:`_resumable`) is refused, naming
+      ``--resume``; so is a non-empty folder (hidden files, the run's inputs and output files aside) with no
+      Fiber Studio run in it (no ``report.json`` written by pack). A finished run's folder may be packed into
+      again: that run is replaced.
+
+    Raises
+    ------
+    ConfigError
+        Keyed ``resume``, ``config`` or ``out``; one line naming the folder and what to do.
+    """
+    q = shlex.quote(str(outp))
+    if resume:
+        if not (outp / CHECKPOINT).is_file():
+            rep = _run_report(outp)
+            ended = f" (its run ended {rep['status']} after {rep.get('steps')} steps)" if rep else ""
+            raise ConfigError("resume", None, f"{outp} has no {CHECKPOINT}, nothing to resume{ended}; to pack its "
+                                              f"config again from the start: fiberstudio pack "
+                                              f"{shlex.quote(str(outp / 'config.toml'))} -o NEW_FOLDER")
+        return
+    assert cfg is not None
+    src = guard.inputs.get("config")
+    target = outp / "config.toml"
+    if src is not None and same_file(_resolved(src), _resolved(target)):
+        try:
+            same = target.read_text(encoding="utf-8") == dumps_toml(cfg)
+        except (OSError, UnicodeDecodeError):
+            same = False
+        if not same:
+            raise ConfigError("config", None, f"{src} is the output folder's config.toml, which pack replaces with "
+                                              "this run's resolved config: copy it out of the folder, or give "
+                                              "another -o folder")
+    if guard.overwrite:
+        return
+    rep = _run_report(outp)
+    if _resumable(outp, rep):
+        step = _checkpoint_step(outp / CHECKPOINT)
+        at = f", step {step}" if step is not None else ""
+        what = (f"a run that ended {rep['status']}" + (" with an error" if "error" in rep else "")
+                if rep is not None else "an unfinished run")
+        raise ConfigError("out", None, f"{outp} holds {what} with a checkpoint to go on from ({CHECKPOINT}{at}): "
+                                       f"continue it with: fiberstudio pack --resume {q}, or start afresh with "
+                                       "--overwrite (its checkpoint is removed)")
+    if rep is None:
+        exempt = [_resolved(p) for p in (*guard.inputs.values(), *guard.outputs.values()) if p is not None]
+        others = _foreign_entries(outp, exempt)
+        if others:
+            shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
+            raise ConfigError("out", None, f"{outp} is not empty ({shown}) and holds no Fiber Studio run (no "
+                                           "report.json written by pack): give a new or empty folder, or "
+                                           "--overwrite to pack into it (its files named like pack's outputs are "
+                                           "replaced or removed, the others kept)")
+
+
+def _interrupted_text(outp: Path, progress: _Progress, resume: bool) -> str:
+    """Where an interrupted run stopped and what ``outp`` holds now (:class:`PackInterrupted`'s text)."""
+    runner = progress.runner
+    where = (f"at step {runner.packer.step_count}" if runner is not None
+             else "while loading the checkpoint" if resume else "before the packing started")
+    ck = outp / CHECKPOINT
+    step = _checkpoint_step(ck) if ck.is_file() else None
+    ck_text = f"{CHECKPOINT} (step {step})" if step is not None else CHECKPOINT
+    hint = ck.is_file()
+    if progress.writing:
+        present = [n for n in (*RUN_FILES, *OPTIONAL_OUTPUTS) if (outp / n).is_file()]
+        kept = f"the results were being written: {outp} holds this run's " + ", ".join(present or ["nothing"])
+        if hint:
+            kept += f" and its {ck_text}"
+        else:
+            kept += "; the rest was not written" + ("" if "report.json" in present else
+                                                    ": pack it again there with --overwrite")
+    elif progress.started:
+        kept = f"{outp} holds this run's config.toml" + (f" and {ck_text}" if hint else " only")
+    else:
+        rep = _run_report(outp)
+        hint = _resumable(outp, rep)
+        if rep is not None or hint:
+            kept = f"nothing of this run was written; {outp} still holds its earlier run, unchanged"
+        else:
+            kept = f"nothing of this run was written in {outp}"
+    if hint:
+        kept += f"; continue it with: fiberstudio pack --resume {shlex.quote(str(outp))}"
+    return f"{where}: {kept}"
+
+
 def _write(path: Path, write: Callable[[], None]) -> None:
     """Run an (atomic) write of ``path``; an OSError becomes ``ConfigError(path, strerror)``, without a tmp file."""
     try:
@@ -236,8 +555,13 @@ def _check_resume_config(cfg: Config, ck: Path) -> None:
 def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpoint_every: int = 0,
              resume: bool = False, snapshot: bool = True, exports: tuple[str, ...] = (),
              on_step: Callable | None = None, observers: Sequence[Observer] = (),
-             contacts: str | Path | None = None, warn: Callable[[str], None] | None = None) -> PackResult:
+             contacts: str | Path | None = None, warn: Callable[[str], None] | None = None,
+             guard: OutputGuard | None = None) -> PackResult:
     """Generate (or resume), pack, finish and write every output.
+
+    A fresh run changes nothing in ``out`` until it has something to keep: its first checkpoint, or its results
+    at the end; then the earlier run's files are removed and this run's ``config.toml`` is written, in one
+    uninterrupted step (see the module docstring).
 
     Parameters
     ----------
@@ -262,46 +586,86 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
         `fiberstudio.movie.MovieObserver`).
     contacts : path, optional
         Also write the contacts CSV there (`engine.contacts.write_contacts_csv`: one row per contact at
-        ``analysis.contact_distance``); checked before the random walk.
+        ``analysis.contact_distance``); checked before the random walk, and never one of pack's own files in
+        ``out`` (:func:`check_paths`) but ``contacts.csv``.
     warn : callable, optional
         Told, once the random walk of a fresh run succeeded and before it is packed, of a request no hardcore
         packing holds (`engine.report.density_warning`).
+    guard : OutputGuard, optional
+        The ``pack`` command's rules (:func:`check_paths` for its inputs and outputs, :func:`check_folder`),
+        checked before anything is written; without it (sweeps, scripts) only ``contacts`` is checked.
+
+    Raises
+    ------
+    ConfigError
+        Bad input (an output path, the folder, the config, the checkpoint), before anything is written.
+    PackInterrupted
+        SIGINT (or the ``pack`` command's SIGTERM) during the run: its text says what ``out`` holds.
     """
     outp = Path(out)
     if resume and not (outp / "config.toml").exists():  # before creating anything
         raise ConfigError("resume", str(outp), "no config.toml in this folder; nothing to resume")
+    outputs = {"contacts": contacts, **(guard.outputs if guard is not None else {})}
+    check_paths(outp, guard.inputs if guard is not None else {}, outputs)  # before creating anything
     outp = prepare_out(outp)
     from fiberstudio.jobs.lock import acquire
 
-    lock = acquire(outp, "fiberstudio pack")  # one writer per folder (fiberstudio/lock.py)
+    progress = _Progress()
     try:
-        return _run_pack_locked(cfg, outp, quiet=quiet, checkpoint_every=checkpoint_every, resume=resume,
-                                snapshot=snapshot, exports=exports, on_step=on_step, observers=observers,
-                                contacts=contacts, warn=warn)
-    finally:
-        lock.release()
+        lock = acquire(outp, "fiberstudio pack")  # one writer per folder (fiberstudio/lock.py)
+        try:
+            return _run_pack_locked(cfg, outp, quiet=quiet, checkpoint_every=checkpoint_every, resume=resume,
+                                    snapshot=snapshot, exports=exports, on_step=on_step, observers=observers,
+                                    contacts=contacts, warn=warn, guard=guard, progress=progress,
+                                    targets=[Path(p) for p in outputs.values() if p is not None])
+        finally:
+            lock.release()
+    except BaseException as e:  # what the folder holds is read once the lock is gone (it only reads)
+        interrupt = interrupt_of(e)
+        if interrupt is None or isinstance(e, PackInterrupted):
+            raise
+        raise PackInterrupted(outp, _interrupted_text(outp, progress, resume)) from interrupt
+
+
+def interrupt_of(e: BaseException) -> KeyboardInterrupt | None:
+    """The interrupt ``e`` is, or that caused it: a signal handler's exception raised inside a numba dispatcher
+    comes out as ``SystemError: ... returned a result with an exception set``, the interrupt its cause."""
+    seen: BaseException | None = e
+    for _ in range(8):
+        if seen is None:
+            return None
+        if isinstance(seen, KeyboardInterrupt):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return None
 
 
 def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_every: int, resume: bool,
                      snapshot: bool, exports: tuple[str, ...], on_step: Callable | None,
                      observers: Sequence[Observer] = (), contacts: str | Path | None = None,
-                     warn: Callable[[str], None] | None = None) -> PackResult:
+                     warn: Callable[[str], None] | None = None, guard: OutputGuard | None = None,
+                     progress: _Progress | None = None, targets: Sequence[Path] = ()) -> PackResult:
     """The body of :func:`run_pack`, run while ``outp`` is locked."""
     t_start = time.perf_counter()
+    progress = progress if progress is not None else _Progress()
     # nothing in OUT is touched before every output is known to be writable, and (for a fresh run) before
-    # the random walk succeeded: a bad config never costs an old run its config.toml or checkpoint
+    # the run has something to keep: a bad config or an interrupt never costs an old run a file
     check_outputs(outp, _output_names(config=not resume, checkpoint=bool(checkpoint_every), snapshot=snapshot,
                                       exports=exports))
     check_contacts_path(contacts)
+    if guard is not None:
+        check_folder(outp, cfg, guard, resume=resume)
     remove_stale_temporaries(outp)  # left by a writer killed inside an atomic write (a checkpoint, an export)
+    new_run: _NewRun | None = None
     if resume:
+        progress.started = True  # the folder's run is this one
         ck = outp / CHECKPOINT
         cfg = load_toml(outp / "config.toml")
         if ck.exists():
             _check_resume_config(cfg, ck)
             runner = Runner.load(str(ck), cfg)
             _restore_last(runner.packer)
-        else:
+        else:  # only without the command's guard, which refuses it
             runner = Runner(Packer(random_walk(cfg), cfg))
     else:
         assert cfg is not None
@@ -310,17 +674,21 @@ def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_
         runner = Runner(Packer(system, cfg))
         if warn is not None and (text := density_warning(cfg)):
             warn(text)
-        ck = outp / CHECKPOINT
-        # never resume a new config from an old run's checkpoint
-        _write(ck, lambda: ck.unlink(missing_ok=True))
-        _write(outp / "config.toml", lambda: save_toml(cfg, outp / "config.toml"))
+        # the earlier run (and its checkpoint: never resume a new config from it) goes when this one has a file
+        # to keep; the user's own output files in the folder go with it
+        mine = [p for p in targets if _resolved(p).parent == _resolved(outp)]
+        new_run = _NewRun(outp, cfg, mine, progress)
+    progress.runner = runner
     packer = runner.packer
-    extra: list[Observer] = [_Checkpoints(outp / CHECKPOINT, checkpoint_every, packer.step_count)]
+    extra: list[Observer] = [_Checkpoints(outp / CHECKPOINT, checkpoint_every, packer.step_count, new_run)]
     if on_step is not None:
         extra.append(_Callback(on_step))
     initial, end_error = _drive(runner, quiet, [*extra, *observers])
     status = runner.status
     report = _report(runner, initial, end_error, t_start)
+    if new_run is not None:
+        new_run()
+    progress.writing = True
     _write_results(outp, runner, report, end_error, quiet=quiet, snapshot=snapshot, exports=exports,
                    contacts=contacts, raise_error=True)
     return PackResult(str(status), report, outp, packer, runner)
@@ -355,13 +723,13 @@ def _report(runner: Runner, initial: dict | None, end_error: Exception | None, t
 def _write_results(outp: Path, runner: Runner, report: dict, end_error: Exception | None, *, quiet: bool,
                    snapshot: bool, exports: tuple[str, ...], contacts: str | Path | None,
                    raise_error: bool) -> None:
-    """Write a finished run's files into ``outp``: ``state.npz``, ``report.json``,
-    ``history.csv``, and unless the end step failed the snapshot, the exports and the contacts CSV; remove the
+    """Write a finished run's files into ``outp``: ``state.npz``, ``history.csv``,
+    ``report.json``, and unless the end step failed the snapshot, the exports and the contacts CSV; remove the
     optional outputs of an earlier run that this one did not write; re-raise a failed end step (``raise_error``)."""
     packer = runner.packer
     _write(outp / "state.npz", lambda: runner.save(str(outp / "state.npz")))
-    _write(outp / "report.json", lambda: write_json(outp / "report.json", report))
     _write(outp / "history.csv", lambda: write_history_csv(packer, outp / "history.csv"))
+    _write(outp / "report.json", lambda: write_json(outp / "report.json", report))  # last: the run is complete
     written: set[str] = set()
     if end_error is None:
         if snapshot and _snapshot(packer, outp / SNAPSHOT, quiet):
@@ -405,6 +773,7 @@ def save_run(runner: Runner, report: dict, out: str | Path, *, snapshot: bool = 
     lock = acquire(outp, "fiberstudio pack")
     try:
         check_outputs(outp, _output_names(config=True, checkpoint=False, snapshot=snapshot, exports=exports))
+        check_paths(outp, {}, {"contacts": contacts})
         check_contacts_path(contacts)
         cfg = runner.packer.config
         ck = outp / CHECKPOINT
@@ -497,5 +866,5 @@ def _export(packer: Packer, outp: Path, fmt: str) -> None:
                          voxel_size=packer.config.estimators.voxel_size or None)
 
 
-__all__ = ["run_pack", "PackResult", "Packing", "exit_code", "pack_config", "parse_exports", "save_run",
-           "write_contacts", "StateError"]
+__all__ = ["run_pack", "PackResult", "Packing", "OutputGuard", "PackInterrupted", "check_folder", "check_paths",
+           "interrupt_of", "exit_code", "pack_config", "parse_exports", "save_run", "write_contacts", "StateError"]

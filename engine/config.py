@@ -450,11 +450,12 @@ def _cross_checks(d: dict) -> None:
     _check_static_ball_count(d)
     check_round_values(d)  # a schedule table's scaled and ramped values, where its run meets them
     h = d["estimators"]["voxel_size"]
-    r_mean = mean_of(fib["radius"])
-    if h > 2.0 * r_mean:  # voxels wider than a ball: the image cannot resolve the balls (a 1e6 side measures 0)
+    side = min(d["window"]["size"])
+    if h > side / 2.0:  # fewer than two voxels across the window: a 1e6 side measured a volume fraction of 0
         raise ConfigError("estimators.voxel_size", h,
-                          f"is larger than the fibers' mean diameter 2 x {_fmt(r_mean)}: the volume-fraction image "
-                          "could not resolve the balls; leave it 0 for the default (the smallest radius / 5)")
+                          f"is larger than half the smallest window side ({_fmt(side)}): the volume-fraction image "
+                          "would have fewer than two voxels across it; leave it 0 for the default (the smallest "
+                          "radius / 5, coarsened to at most 256^3)")
     if h > 0:  # the same test as voxel.grid_shape, named by its dotted key here
         for i, ax in enumerate("xyz"):
             w = d["window"]["size"][i]

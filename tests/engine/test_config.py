@@ -260,16 +260,15 @@ def test_max_steps_zero_is_random_walk_only(tmp_path):
         assert z["offsets"].tolist() == ref.offsets.tolist()
 
 
-@pytest.mark.parametrize("radius", [1.0, {"dist": "lognormal", "mean": 1.5, "sd": 0.3}])
-def test_a_voxel_wider_than_the_fibers_mean_diameter_is_refused(radius):
-    """A 1e6 voxel side measured a volume fraction of 0 (and the note blamed the springs)."""
-    mean = 1.0 if radius == 1.0 else 1.5
-    mode = {} if radius == 1.0 else {"radius_mode": "per_fiber"}
-    Config({"fibers": {"radius": radius, **mode}, "estimators": {"voxel_size": 2.0 * mean}})  # a diameter: allowed
-    for h in (2.0 * mean * 1.01, 1e6):
+def test_a_voxel_wider_than_half_the_window_is_refused():
+    """A 1e6 voxel side measured a volume fraction of 0 (and the note blamed the springs). A coarse image in a
+    large window stays allowed (two fibers in a window of 1e4 with voxels of 100)."""
+    Config({"window": {"size": [20.0, 30.0, 40.0]}, "estimators": {"voxel_size": 10.0}})
+    Config({"window": {"size": 1e4}, "fibers": {"count": 2}, "estimators": {"voxel_size": 100.0}})
+    for h in (10.01, 1e6):
         with pytest.raises(ConfigError) as e:
-            Config({"fibers": {"radius": radius, **mode}, "estimators": {"voxel_size": h}})
-        assert e.value.key == "estimators.voxel_size" and "mean diameter" in e.value.reason
+            Config({"window": {"size": [20.0, 30.0, 40.0]}, "estimators": {"voxel_size": h}})
+        assert e.value.key == "estimators.voxel_size" and "half the smallest window side (20)" in e.value.reason
 
 
 def test_overrides_that_exclude_each_other_or_have_no_key_are_refused():

@@ -20,7 +20,7 @@ import tomli_w
 from hypothesis import HealthCheck, Phase, given, reject, settings
 from hypothesis import strategies as st
 
-from engine.config import DIST_PARAMS, FIELDS, GROUPS, SCHEMA, Config, apply_overrides, dumps_toml, loads_toml, mean_of
+from engine.config import DIST_PARAMS, FIELDS, GROUPS, SCHEMA, Config, apply_overrides, dumps_toml, loads_toml
 from engine.errors import ConfigError
 
 FIBERSTUDIO = str(Path(sys.executable).with_name("fiberstudio"))
@@ -287,8 +287,7 @@ def tiny_valid(draw):
                     "stop_on": draw(st.sampled_from(["net", "strengths"])),
                     "end_step": draw(st.sampled_from(["shrink", "repulsion", "none"])),
                     "orientation_force": draw(st.sampled_from([0.0, 0.5])), "max_steps": 4},
-        # a coarse image, but never wider than the fibers' mean diameter (refused: it cannot resolve the balls)
-        "estimators": {"every": draw(st.integers(0, 2)), "voxel_size": min(max(w) / 12, 2.0 * mean_of(radius))},
+        "estimators": {"every": draw(st.integers(0, 2)), "voxel_size": max(w) / 12},
     }
 
 

@@ -196,7 +196,8 @@ SCHEMA: tuple[Field, ...] = (
           "0 = only at the start and end.",
           lo=0, hi=100_000_000),
     Field("estimators.voxel_size", "float", 0.0,
-          "Voxel side for the measured volume fraction; 0 picks the smallest radius / 5 (at most 256^3 voxels).",
+          "Voxel side for the measured volume fraction, at most half the smallest window side; 0 picks the "
+          "smallest radius / 5 (at most 256^3 voxels).",
           unit="length", lo=0.0, hi=1e9),
     # analysis of the packed configuration
     Field("analysis.contact_distance", "optfloat", None,

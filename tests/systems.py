@@ -86,3 +86,18 @@ def stretch_chain(pk, fiber: int = 5, periods: float = 200.0) -> str:
 def poison(pk, ball: int = 3) -> None:
     """Set one ball centre of ``pk``'s system to NaN (the next step gives non-finite forces)."""
     pk.system.x[ball] = np.nan
+
+
+def straight_chains(n_fibers: int = 4, balls: int = 12, r: float = 1.0, box=(12.0, 12.0, 12.0)):
+    """Straight chains of balls (spacing r / 2) along x, at different y and z: a state file's worth of fibers
+    for the commands' tests (``save_state``)."""
+    from engine.system import FiberSystem
+
+    box = np.asarray(box, float)
+    chains = [np.column_stack([1.0 + np.arange(balls) * r / 2, np.full(balls, 2.0 + 2.5 * i),
+                               np.full(balls, 3.0 + 1.5 * i)]) for i in range(n_fibers)]
+    x = np.concatenate(chains)
+    n = x.shape[0]
+    mu = np.tile([1.0, 0.0, 0.0], (n, 1))
+    return FiberSystem(x, np.full(n, r), mu, np.arange(n_fibers + 1, dtype=np.int64) * balls, box,
+                       np.tile([1.0, 0.0, 0.0], (n_fibers, 1)), np.zeros(n), np.full(n, np.pi))

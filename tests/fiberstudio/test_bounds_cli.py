@@ -13,32 +13,19 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from engine.state import save_state
-from engine.system import FiberSystem
 from fiberstudio import cli
+from tests.systems import straight_chains
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def small_system(n_fibers: int = 4, balls: int = 12, r: float = 1.0, box=(12.0, 12.0, 12.0)) -> FiberSystem:
-    """Straight chains of balls (spacing r / 2) along x, at different y and z."""
-    box = np.asarray(box, float)
-    chains = [np.column_stack([1.0 + np.arange(balls) * r / 2, np.full(balls, 2.0 + 2.5 * i),
-                               np.full(balls, 3.0 + 1.5 * i)]) for i in range(n_fibers)]
-    x = np.concatenate(chains)
-    n = x.shape[0]
-    mu = np.tile([1.0, 0.0, 0.0], (n, 1))
-    return FiberSystem(x, np.full(n, r), mu, np.arange(n_fibers + 1, dtype=np.int64) * balls, box,
-                       np.tile([1.0, 0.0, 0.0], (n_fibers, 1)), np.zeros(n), np.full(n, np.pi))
 
 
 @pytest.fixture
 def state(tmp_path) -> Path:
     p = tmp_path / "S.npz"
-    save_state(p, small_system(), meta={"step": 0})
+    save_state(p, straight_chains(), meta={"step": 0})
     return p
 
 
@@ -149,7 +136,7 @@ def test_image_memory_check_spares_the_count(tmp_path, state, monkeypatch, capsy
     import engine.voxel as vox
     from engine.errors import ConfigError
 
-    system = small_system()
+    system = straight_chains()
     monkeypatch.setattr(vox, "available_memory", lambda: 100_000)  # 100 kB: a 64^3 uint8 image needs 262 kB
     with pytest.raises(ConfigError) as e:
         vox.voxelize(system.x, system.r, system.box, shape=(64, 64, 64))
@@ -184,9 +171,9 @@ def test_export_sides_is_bounded(tmp_path, state):
     from fiberstudio.jobs.export import tube_mesh
 
     with pytest.raises(ConfigError) as e:
-        tube_mesh(small_system(), n_sides=257)
+        tube_mesh(straight_chains(), n_sides=257)
     assert e.value.key == "n_sides"
-    assert tube_mesh(small_system(), n_sides=256).GetNumberOfPolys() > 0
+    assert tube_mesh(straight_chains(), n_sides=256).GetNumberOfPolys() > 0
 
 
 # ------------------------------------------------------------------ 5. render to JPEG

@@ -15,12 +15,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from engine.state import save_state
-from engine.system import FiberSystem
 from fiberstudio import cli
+from tests.systems import straight_chains
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -36,22 +35,10 @@ SWEEP_A = "seeds = [1]\n" + SWEEP_BASE + '[grid]\n"orientation.beta" = [0.5, 2.0
 
 
 # ------------------------------------------------------------------------------------------------ helpers
-def tiny_system(n_fibers: int = 3, balls: int = 8, r: float = 1.0) -> FiberSystem:
-    """Straight chains along z, ball spacing r/2, well apart in x and y."""
-    box = np.array([12.0, 12.0, 12.0])
-    chains = [np.column_stack([np.full(balls, 2.0 + 4.0 * f), np.full(balls, 3.0 + 3.0 * f),
-                               1.0 + np.arange(balls) * r / 2]) for f in range(n_fibers)]
-    x = np.concatenate(chains)
-    n = x.shape[0]
-    mu = np.tile([0.0, 0.0, 1.0], (n, 1))
-    return FiberSystem(x, np.full(n, r), mu, np.arange(n_fibers + 1, dtype=np.int64) * balls, box,
-                       np.tile([0.0, 0.0, 1.0], (n_fibers, 1)), np.zeros(n), np.full(n, np.pi))
-
-
 @pytest.fixture
 def state(tmp_path) -> Path:
     p = tmp_path / "state.npz"
-    save_state(p, tiny_system(), meta={"step": 0})
+    save_state(p, straight_chains(3, 8), meta={"step": 0})
     return p
 
 
@@ -114,7 +101,7 @@ def test_fit_refuses_to_write_over_its_input(tmp_path, capsys):
     from fiberstudio.centrelines import write_csv
 
     src = tmp_path / "lines.csv"
-    write_csv(tiny_system(), src)
+    write_csv(straight_chains(3, 8), src)
     for out in (src, tmp_path / "sub" / ".." / "lines.csv"):
         (tmp_path / "sub").mkdir(exist_ok=True)
         refused(["fit", src, "-o", out, "--no-pack", "--quiet"], capsys, tmp_path, "out", "is the input centre lines")
@@ -376,7 +363,7 @@ def test_fit_refuses_a_radius_for_lines_that_have_radii(tmp_path, capsys):
     from fiberstudio.centrelines import write_csv
 
     src = tmp_path / "lines.csv"
-    write_csv(tiny_system(), src)  # fiber_id,x,y,z,radius
+    write_csv(straight_chains(3, 8), src)  # fiber_id,x,y,z,radius
     refused(["fit", src, "-o", tmp_path / "f.toml", "--radius", "1e9", "--no-pack", "--quiet"], capsys, tmp_path,
             "radius", "has radii of its own")
 

@@ -285,16 +285,20 @@ class Result:
 
     # -------------------------------------------------------------------------------------------- files
     def save(self, out: str | os.PathLike[str], *, snapshot: bool = True, exports: Sequence[str] = (),
-             contacts: str | os.PathLike[str] | None = None) -> Path:
+             contacts: str | os.PathLike[str] | None = None, overwrite: bool = False) -> Path:
         """Write the files of ``fiberstudio pack -o OUT`` into the folder ``out``: ``config.toml``,
         ``state.npz`` (``fiberstudio pack --resume`` and ``fs.load`` read it), ``report.json``,
         ``history.csv``, ``snapshot.png`` (unless ``snapshot=False``), the ``exports`` (any of ``vtp``,
         ``stl``, ``ply``, ``tiff``, ``vti``, ``raw``, as ``--export``) and, with ``contacts``, the contacts CSV
-        (``--contacts``: a path, relative to the current folder). Returns the folder."""
+        (``--contacts``: a path, relative to the current folder). The folder is a new or empty one, or a
+        finished run's (replaced); one holding a run ``pack --resume`` could continue, or files of no Fiber
+        Studio run, only with ``overwrite=True`` (as ``pack --overwrite``): otherwise a ``ConfigError``.
+        Returns the folder."""
         from fiberstudio.jobs.pack import parse_exports, save_run
 
         ex = parse_exports(",".join(exports)) if not isinstance(exports, str) else parse_exports(exports)
-        return save_run(self._runner, self._report, out, snapshot=snapshot, exports=ex, contacts=contacts)
+        return save_run(self._runner, self._report, out, snapshot=snapshot, exports=ex, contacts=contacts,
+                        overwrite=bool(overwrite))
 
     def abaqus(self, path: str | os.PathLike[str], voxel_size: float | None = None, *,
                shape: Sequence[int] | None = None, fiber_sets: bool = False, contacts: bool = False) -> Path:

@@ -763,10 +763,12 @@ def pack_config(cfg: Config, *, quiet: bool = True, observers: Sequence[Observer
 
 
 def save_run(runner: Runner, report: dict, out: str | Path, *, snapshot: bool = True, exports: tuple[str, ...] = (),
-             contacts: str | Path | None = None, quiet: bool = True) -> Path:
+             contacts: str | Path | None = None, quiet: bool = True, overwrite: bool = False) -> Path:
     """Write the files :func:`run_pack` writes for a run done in memory (:func:`pack_config`) into ``out``:
     ``config.toml``, ``state.npz``, ``report.json``, ``history.csv``, the snapshot, the exports and the contacts
-    CSV; a checkpoint of an earlier run in the folder is removed. Returns the folder."""
+    CSV. The folder rules are ``pack``'s (:func:`check_folder`): a new or empty folder, or a finished run's, which
+    is replaced; a folder holding a run ``--resume`` could continue, or files of no Fiber Studio run, only with
+    ``overwrite`` (its checkpoint is then removed). Returns the folder."""
     outp = prepare_out(out)
     from fiberstudio.jobs.lock import acquire
 
@@ -776,6 +778,8 @@ def save_run(runner: Runner, report: dict, out: str | Path, *, snapshot: bool = 
         check_paths(outp, {}, {"contacts": contacts})
         check_contacts_path(contacts)
         cfg = runner.packer.config
+        check_folder(outp, cfg, OutputGuard(outputs={"contacts": contacts} if contacts else {},
+                                            overwrite=overwrite), resume=False)
         ck = outp / CHECKPOINT
         _write(ck, lambda: ck.unlink(missing_ok=True))
         _write(outp / "config.toml", lambda: save_toml(cfg, outp / "config.toml"))

@@ -81,6 +81,17 @@ def test_pack_is_the_pack_commands_job(fs, small, res, tmp_path):
     assert rep_a == rep_b
     assert (out / "config.toml").read_text() == (tmp_path / "cli" / "config.toml").read_text()
     assert with_cli.status == res.status == "converged"
+    # the pack command's folder rules: a finished run's folder is replaced, a folder of other files is not
+    assert res.save(tmp_path / "api", snapshot=False) == out
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine", encoding="utf-8")
+    with pytest.raises(fs.ConfigError) as e:
+        res.save(mine, snapshot=False)
+    assert e.value.key == "out" and "--overwrite" in e.value.reason
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    res.save(mine, snapshot=False, overwrite=True)
+    assert (mine / "notes.txt").read_text(encoding="utf-8") == "mine" and (mine / "state.npz").is_file()
 
 
 def test_same_seed_same_packing_whatever_the_threads(fs, small, res):

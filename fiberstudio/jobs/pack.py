@@ -376,13 +376,19 @@ def check_paths(out: str | Path, inputs: Mapping[str, str | Path | None],
         seen.append((key, p))
 
 
-def _run_report(outp: Path) -> dict | None:
-    """The ``report.json`` of a pack run in ``outp`` (a JSON object with a known status), else None."""
+def read_report(folder: str | Path) -> dict | None:
+    """``folder/report.json`` as a dict; None where it is missing, unreadable or not a JSON object."""
     try:
-        rep = json.loads((outp / "report.json").read_text(encoding="utf-8"))
+        rep = json.loads((Path(folder) / "report.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    return rep if isinstance(rep, dict) and rep.get("status") in STATUSES else None
+    return rep if isinstance(rep, dict) else None
+
+
+def _run_report(outp: Path) -> dict | None:
+    """The ``report.json`` of a pack run in ``outp`` (a JSON object with a known status), else None."""
+    rep = read_report(outp)
+    return rep if rep is not None and rep.get("status") in STATUSES else None
 
 
 def _checkpoint_step(ck: Path) -> int | None:
@@ -871,4 +877,5 @@ def _export(packer: Packer, outp: Path, fmt: str) -> None:
 
 
 __all__ = ["run_pack", "PackResult", "Packing", "OutputGuard", "PackInterrupted", "check_folder", "check_paths",
-           "interrupt_of", "exit_code", "pack_config", "parse_exports", "save_run", "write_contacts", "StateError"]
+           "interrupt_of", "exit_code", "pack_config", "parse_exports", "read_report", "save_run", "write_contacts",
+           "StateError"]

@@ -378,14 +378,6 @@ def label(values: dict[str, Any]) -> str:
 # one realization (runs on a Dask worker)
 
 
-def _read_report(run_dir: Path) -> dict | None:
-    try:
-        rep = json.loads((run_dir / "report.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return rep if isinstance(rep, dict) else None
-
-
 def realization_state(run_dir: str | Path, cfg: Config) -> str:
     """Where a realization stands: ``done``, ``resume`` or ``fresh``.
 
@@ -404,7 +396,9 @@ def _realization_state(rd: Path, cfg: Config) -> tuple[str, bool]:
         old = load_toml(rd / "config.toml")
     except ConfigError:
         return "fresh", False
-    rep = _read_report(rd)
+    from fiberstudio.jobs.pack import read_report
+
+    rep = read_report(rd)
     if old != cfg:
         return "fresh", rep is not None and rep.get("status") in FINISHED
     # a report with an ``error`` (its end step failed; the packed state was kept) is not a finished run
@@ -542,13 +536,14 @@ def run_one(config: dict, run_dir: str, *, checkpoint_every: int = 0, exports: t
     try:
         set_threads(threads, clamp=True)
         cfg = Config(config)
+        from fiberstudio.jobs.pack import read_report, run_pack
+
         state = realization_state(rd, cfg)
         if state == "done":
             _clear_done(rd)
-            rep = _read_report(rd) or {}
+            rep = read_report(rd) or {}
             action = "skipped"
         else:
-            from fiberstudio.jobs.pack import run_pack
 
             kw = dict(quiet=True, checkpoint_every=int(checkpoint_every), snapshot=bool(snapshot),
                       exports=tuple(exports), contacts=rd / "contacts.csv" if contacts else None)
@@ -893,6 +888,8 @@ def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], stat
                       workers: int | None, scheduler: str | None, threads: int | None, dashboard: str | None,
                       quiet: bool) -> SweepResult:
     """The body of :func:`run_sweep`, run while ``outp`` is locked; ``states`` are :func:`survey`'s."""
+    from fiberstudio.jobs.pack import read_report
+
     runs = outp / "runs"
     runs.mkdir(exist_ok=True)
     if sweep.text:
@@ -906,7 +903,7 @@ def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], stat
         rd = runs / rz.run_id
         st = states[rz.run_id]
         if st == "done":
-            res = row_from_report(_read_report(rd) or {})
+            res = row_from_report(read_report(rd) or {})
             res["action"] = "skipped"
             table.set(rz, res)
         else:

@@ -23,7 +23,7 @@ from typing import Any
 from engine.errors import ConfigError
 from engine.files import atomic_write
 from engine.lessons import LESSON_NAMES
-from engine.schedule import DEFAULT_SCHEDULE, SCHEDULES, check_round_values
+from engine.schedule import DEFAULT_SCHEDULE, SCHEDULES
 
 # --------------------------------------------------------------------------
 # schema
@@ -449,7 +449,6 @@ def _cross_checks(d: dict) -> None:
                 f"side {ax} = {_fmt(w)} is below twice the interaction distance "
                 f"2 x (softshell x 2 r_max{gap}) = {_fmt(2*reach)}")
     _check_static_ball_count(d)
-    check_round_values(d)  # a schedule table's scaled and ramped values, where its run meets them
     h = d["estimators"]["voxel_size"]
     side = min(d["window"]["size"])
     if h > side / 2.0:  # fewer than two voxels across the window: a 1e6 side measured a volume fraction of 0

@@ -50,6 +50,7 @@ from engine.schedule import (
     Scale,
     Schedule,
     budget_share,
+    check_round_values,
     get_schedule,
     overlap_stalled,
     scaled,
@@ -135,6 +136,9 @@ class Runner:
         self._target = math.nan
         self.pad = 0.0  # packing.min_gap: the radii are packed this much larger (see _pad)
         if _state is None:
+            if packer.step_count == 0 and not packer.end_step_done:
+                # a schedule of one's own: every value it sets in this run is checked before the first step
+                check_round_values(packer.config.to_dict(), self.schedule)
             if self.schedule.overrides:
                 packer.set_params(**dict(self.schedule.overrides))
             self.base = packer.params  # the run's own values: the config with the schedule's overrides

@@ -386,18 +386,24 @@ def scaled(key: str, base: Any, factor: float) -> Any:
     return int(round(val)) if isinstance(base, int) and not isinstance(base, bool) else float(val)
 
 
-def check_round_values(d: dict) -> None:
-    """Check, before any step, every packing value a configuration's own schedule table sets in its run.
+def check_round_values(d: dict, schedule: Schedule | None = None) -> None:
+    """Check, before any step, every packing value a schedule table of one's own sets in its run.
 
     A round's ``{scale = f}`` and ramps are checked where the run will meet them: each round's values at its
     start (the rounds before it still in effect), and each ramp's end, with the schedule's overrides, against
     the configuration's own checks (ranges and cross checks such as the window against ``softshell``). A
-    named schedule is built within range and not checked here.
+    named schedule is built within range and not checked here. The run's start does it
+    (:class:`engine.runner.Runner`, and ``pack``'s config loading before the random walk), not every
+    validation of a configuration: a packer's configuration in the middle of a run holds the values its rounds
+    set, which are not the run's own values the scales apply to.
 
     Parameters
     ----------
     d : dict
-        A validated, normalized configuration dict (``engine.config.validate``).
+        The run's configuration, validated and normalized (``Config.to_dict()``): its packing values are the
+        run's own.
+    schedule : Schedule, optional
+        The schedule the run goes through (default: the one ``d`` names).
 
     Raises
     ------
@@ -407,10 +413,14 @@ def check_round_values(d: dict) -> None:
     """
     from engine.config import validate
 
-    spec = d["packing"]["schedule"]
-    if isinstance(spec, str):
+    if schedule is None:
+        spec = d["packing"]["schedule"]
+        if isinstance(spec, str):
+            return
+        schedule = parse_schedule(spec)
+    if SCHEDULES.get(schedule.name) is schedule:
         return
-    sched = parse_schedule(spec)
+    sched = schedule
     base = {**d["packing"], **dict(sched.overrides)}
     current = dict(base)
     for i, rd in enumerate(sched.rounds):

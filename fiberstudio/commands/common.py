@@ -252,6 +252,9 @@ def config_from_args(args: argparse.Namespace) -> Any:
         cfg = cfg.with_values({"seed": args.seed})
     if getattr(args, "schedule", None):
         cfg = cfg.with_values({"packing.schedule": schedule_arg(args.schedule)})
+    from engine.schedule import check_round_values
+
+    check_round_values(cfg.to_dict())  # before the random walk (the runner checks it again at its start)
     return cfg
 
 

@@ -272,8 +272,11 @@ def _check_swept_key(k: str, vals: Any, where: str, seen: dict[str, str], base: 
 
 
 def _point_config(base: Config, raw: dict[str, Any], index: int) -> tuple[Config, dict[str, Any]]:
+    from engine.schedule import check_round_values
+
     try:
         cfg = base.with_values(raw)
+        check_round_values(cfg.to_dict())  # a schedule table's values at this point, before any run
     except ConfigError as e:
         raise ConfigError(e.key, e.value, f"{e.reason} (sweep point {index}: {label(raw)})") from None
     values: dict[str, Any] = {}

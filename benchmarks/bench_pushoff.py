@@ -421,15 +421,16 @@ def run_fiberstudio(cfg: Any, walk: Any, target: float = TARGET) -> dict:
     t0 = time.perf_counter()
     pk = Packer(system, cfg)
     ob = Tenth(t0)
-    status = Runner(pk, observers=[ob]).run()
+    runner = Runner(pk, observers=[ob])
+    status = runner.run()
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     s = pk.system
     check = overlap_check(s.x, s.r, s.offsets, s.box, related_path=int(cfg.packing.related_path))
     hit = ob.hit if ob.hit is not None else (math.nan, -1)
     return {"tenth_s": hit[0], "tenth_steps": hit[1], "s": seconds, "cpu_s": cpu, "steps": pk.step_count,
-            "status": str(status),
-            "hardcore": check["overlap_pairs"] == 0, "system": s}
+            "status": str(status), "hardcore": check["overlap_pairs"] == 0, "system": s,
+            "rounds": [(e["name"], int(e["steps"]), e["outcome"]) for e in runner.log if e["outcome"] != "skipped"]}
 
 
 def closer(fs: float, lm: float) -> bool:

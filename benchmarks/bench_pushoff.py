@@ -27,7 +27,12 @@ The LAMMPS set-up (:func:`lammps_input`; docs/pushoff.md has the reasons and the
   (``compute pair/local dist`` on a copy of its neighbour list, which has no excluded pair, then ``compute
   reduce min``), and ``fix halt`` ends the run once it is at least ``2 r - TARGET r_min``. The final centres
   are written once (``write_dump``) and checked independently (``fiberstudio.reproduce.check.overlap_check``,
-  the same ``related_path``).
+  the same ``related_path``);
+* varied radii (``per_fiber``, ``per_point``; :func:`lammps_input_radii`): lengths in ``2 r_min``, the balls
+  typed by radius bins of ``RADIUS_BIN`` r_min with the soft cut-off ``r_I + r_J`` of each pair of types, every
+  ball of mass 1 (``atom_style hybrid angle sphere``), and the stop on each ball's own radius: ``compute
+  pair/local dist cutoff radius`` on per-ball diameters ``2 r - TARGET r_min`` lists exactly the pairs that
+  overlap by more than ``TARGET r_min``, and the run halts once there is none.
 
 ``PROTOCOLS`` are the two ramps; each case reports the faster (median time), as the issue's measurement kept
 the better of two ramps. LAMMPS runs as ``-sf omp -pk omp 2``, Fiber Studio with 2 numba threads.
@@ -86,6 +91,7 @@ XMAX = 0.05  # largest move of a ball in one step (sigma): 0.1 r
 DT = 0.005
 GAMMA = 20.0  # fix viscous (mass / time): velocities relax in 1 / (GAMMA DT) = 10 steps
 SKIN = 0.3  # neighbour skin (sigma)
+RADIUS_BIN = 0.01  # varied radii: the soft cut-offs of one atom type per bin of this x r_min
 
 
 @dataclass(frozen=True)
@@ -115,7 +121,7 @@ CASES: dict[str, dict | None] = {
 _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps with (\d+) atoms")
 _CPU = re.compile(r"^([0-9.]+)% CPU use", re.M)
 _STAMP = re.compile(r"^PUSHOFF_T([0-9.]+)\s*$", re.M)
-_DMIN = re.compile(r"^PUSHOFF dmin ([0-9.eE+-]+) step (\d+)", re.M)
+_DMIN = re.compile(r"^PUSHOFF (dmin|worst) ([0-9.eE+-]+) step (\d+)", re.M)
 
 
 def case_config(name: str) -> Any:
@@ -246,6 +252,43 @@ def write_pushoff_data(path: Path, x: np.ndarray, offsets: np.ndarray, box: np.n
     return n
 
 
+def write_pushoff_data_radii(path: Path, x: np.ndarray, offsets: np.ndarray, box: np.ndarray, topo: Topology,
+                             types: np.ndarray, stop_diameter: np.ndarray) -> int:
+    """:func:`write_pushoff_data` for varied radii: ``atom_style hybrid angle sphere``, atom type ``types`` (the
+    radius bin of each ball, 1-based), per-ball diameter ``stop_diameter`` (what the stop measures against,
+    :func:`lammps_input_radii`) and a density that gives every ball mass 1, as with one radius."""
+    x = np.asarray(x, dtype=np.float64)
+    box = np.asarray(box, dtype=np.float64)
+    n = x.shape[0]
+    nf = offsets.shape[0] - 1
+    img = np.floor(x / box).astype(np.int64)
+    xw = x - img * box
+    over = xw >= box
+    img += over
+    xw = np.clip(np.where(over, xw - box, xw), 0.0, None)
+    mol = np.repeat(np.arange(1, nf + 1), np.diff(offsets))
+    diam = np.asarray(stop_diameter, dtype=np.float64)
+    dens = 6.0 / (math.pi * diam**3)
+    with open(path, "w") as f:
+        f.write("Fiber Studio push-off chains, varied radii\n\n")
+        f.write(f"{n} atoms\n{len(topo.bonds)} bonds\n{len(topo.angles)} angles\n{int(types.max(initial=1))} atom "
+                f"types\n{max(topo.n_bond_types, 1)} bond types\n{max(len(topo.angle_values), 1)} angle types\n\n")
+        for k, ax in enumerate("xyz"):
+            f.write(f"0.0 {float(box[k])!r} {ax}lo {ax}hi\n")
+        f.write("\nAtoms # hybrid\n\n")
+        np.savetxt(f, np.column_stack([np.arange(1, n + 1), types, xw, mol, diam, dens, img]),
+                   fmt="%d %d %.12g %.12g %.12g %d %.12g %.12g %d %d %d")
+        if len(topo.bonds):
+            bb = topo.bonds
+            f.write("\nBonds\n\n")
+            np.savetxt(f, np.column_stack([np.arange(1, len(bb) + 1), bb[:, 0], bb[:, 1:] + 1]), fmt="%d")
+        if len(topo.angles):
+            aa = topo.angles
+            f.write("\nAngles\n\n")
+            np.savetxt(f, np.column_stack([np.arange(1, len(aa) + 1), aa[:, 0], aa[:, 1:] + 1]), fmt="%d")
+    return n
+
+
 def coefficient_lines(topo: Topology, proto: Protocol) -> str:
     """The ``bond_style`` / ``bond_coeff`` and ``angle_style`` / ``angle_coeff`` lines of ``topo``."""
     kb, ka = proto.k_bond, proto.k_angle
@@ -300,6 +343,51 @@ write_dump all custom {dump} id xu yu zu modify sort id format float %.12g
 """
 
 
+def lammps_input_radii(data: str, dump: str, topo: Topology, proto: Protocol, threads: int,
+                       type_radii: np.ndarray, max_steps: int = MAX_LAMMPS_STEPS,
+                       check_every: int = CHECK_EVERY) -> str:
+    """:func:`lammps_input` for varied radii (lengths in ``2 r_min``). Each pair of atom types has the soft
+    cut-off ``r_I + r_J`` of its radius bins' means ``type_radii``. The stop: every ``check_every`` steps
+    ``compute pair/local dist cutoff radius`` lists the non-excluded pairs closer than the sum of their
+    per-ball diameters' halves, which the data file sets to ``r - TARGET r_min / 2`` (each ball's exact radius),
+    so it lists exactly the pairs overlapping by more than ``TARGET r_min``; the run halts once there is none
+    (``compute reduce max`` gives -1e20 for an empty list). Prints ``PUSHOFF worst`` (that largest distance;
+    negative once clear)."""
+    special = "special_bonds lj 0.0 1.0 1.0" if topo.related_path >= 1 else "special_bonds lj 1.0 1.0 1.0"
+    rr = np.asarray(type_radii, dtype=np.float64)
+    pairs = "\n".join(f"pair_coeff {i + 1} {j + 1} 0.0 {float(rr[i] + rr[j])!r}"
+                      for i in range(rr.size) for j in range(i, rr.size))
+    return f"""units lj
+atom_style hybrid angle sphere
+boundary p p p
+package omp {threads}
+suffix omp
+{special}
+read_data {data}
+pair_style soft {float(2.0 * rr.max())!r}
+{pairs}
+{coefficient_lines(topo, proto)}
+neighbor {SKIN} bin
+neigh_modify every 1 delay 0 check yes
+variable a equal "{proto.rate!r} * step"
+fix ramp all adapt 1 pair soft a * * v_a
+fix move all nve/limit {proto.xmax!r}
+fix damp all viscous {proto.gamma!r}
+timestep {proto.dt!r}
+compute pd all pair/local dist cutoff radius
+compute worst all reduce max c_pd inputs local
+variable worst equal c_worst
+fix stop all halt {check_every} v_worst < 0.0 error continue message no
+thermo_style custom step pe ebond eangle v_a
+thermo 0
+shell date +PUSHOFF_T%s.%N
+run {max_steps}
+shell date +PUSHOFF_T%s.%N
+print "PUSHOFF worst ${{worst}} step $(step)"
+write_dump all custom {dump} id xu yu zu modify sort id format float %.12g
+"""
+
+
 def read_dump(path: Path, n: int) -> np.ndarray:
     """Centres (N, 3), in id order, of a ``write_dump ... custom id xu yu zu`` file."""
     lines = Path(path).read_text().splitlines()
@@ -312,7 +400,8 @@ def read_dump(path: Path, n: int) -> np.ndarray:
 
 def parse_output(stdout: str) -> dict:
     """``run_s`` (the wall clock around the ``run``), ``loop_s``, ``loop_cpu_s`` (the loop's CPU time, all
-    threads), ``steps``, ``dmin`` of a push-off's output."""
+    threads), ``steps``, and ``dmin`` (one radius) or ``worst`` (varied radii, :func:`lammps_input_radii`) of a
+    push-off's output."""
     stamps = [float(v) for v in _STAMP.findall(stdout)]
     loops = _LOOP.findall(stdout)
     cpu = _CPU.findall(stdout)
@@ -321,8 +410,8 @@ def parse_output(stdout: str) -> dict:
         raise RuntimeError(f"unexpected LAMMPS output: ...{stdout[-1500:]}")
     loop = float(loops[0][0])
     return {"run_s": stamps[1] - stamps[0], "loop_s": loop,
-            "loop_cpu_s": loop * float(cpu[0]) / 100.0 if len(cpu) == 1 else math.nan, "steps": int(m.group(2)),
-            "dmin": float(m.group(1))}
+            "loop_cpu_s": loop * float(cpu[0]) / 100.0 if len(cpu) == 1 else math.nan, "steps": int(m.group(3)),
+            m.group(1): float(m.group(2))}
 
 
 def run_lammps(exe: str, system: Any, related_path: int, proto: Protocol, work: Path, threads: int = THREADS,
@@ -337,15 +426,13 @@ def run_lammps(exe: str, system: Any, related_path: int, proto: Protocol, work: 
         units), ``dmin`` (LAMMPS's smallest pair distance at the end, in units of ``2 r``) and ``reached``
         (the stop was met).
 
-    Raises
-    ------
-    ValueError
-        If the radii are not all equal (one soft pair cut-off ``2 r`` for every pair).
+    With varied radii the lengths are in ``2 r_min``, the atoms typed by radius bins of ``RADIUS_BIN`` r_min
+    and the stop measured on each ball's own radius (:func:`lammps_input_radii`); ``dmin`` is then NaN.
     """
-    if system.n_balls and float(system.r.max()) != float(system.r.min()):
-        raise ValueError("the push-off takes one radius (a single pair cut-off 2 r)")
+    rmin = float(system.r.min()) if system.n_balls else 1.0
+    if system.n_balls and float(system.r.max()) != rmin:
+        return _run_lammps_radii(exe, system, related_path, proto, work, threads, target, max_steps)
     sigma = 2.0 * float(system.r.max())
-    rmin = float(system.r.min())
     topo = topology(system.offsets, system.d_orig, system.a_orig, related_path, scale=sigma)
     data, dump, inp = work / "chains.data", work / "final.dump", work / f"in.{proto.name}"
     write_pushoff_data(data, system.x / sigma, system.offsets, system.box / sigma, topo)
@@ -359,6 +446,29 @@ def run_lammps(exe: str, system: Any, related_path: int, proto: Protocol, work: 
         raise RuntimeError(f"LAMMPS failed ({p.returncode}): {(p.stdout + p.stderr)[-1500:]}")
     out = parse_output(p.stdout)
     out.update(wall_s=wall, x=read_dump(dump, system.n_balls) * sigma, reached=out["dmin"] >= dmin_stop)
+    return out
+
+
+def _run_lammps_radii(exe: str, system: Any, related_path: int, proto: Protocol, work: Path, threads: int,
+                      target: float, max_steps: int) -> dict:
+    """:func:`run_lammps` for varied radii."""
+    rmin = float(system.r.min())
+    sigma = 2.0 * rmin
+    types, type_radii = bin_types(system.r / sigma, RADIUS_BIN * rmin / sigma)
+    topo = topology(system.offsets, system.d_orig, system.a_orig, related_path, scale=sigma)
+    data, dump, inp = work / "chains.data", work / "final.dump", work / f"in.{proto.name}"
+    write_pushoff_data_radii(data, system.x / sigma, system.offsets, system.box / sigma, topo, types,
+                             (2.0 * system.r - target * rmin) / sigma)
+    inp.write_text(lammps_input_radii(data.name, dump.name, topo, proto, threads, type_radii, max_steps))
+    t0 = time.perf_counter()
+    p = subprocess.run([exe, "-in", inp.name, "-log", "none", "-echo", "none", "-nocite"], capture_output=True,
+                       text=True, cwd=str(work), env=lammps_env(exe, threads), timeout=3600)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"LAMMPS failed ({p.returncode}): {(p.stdout + p.stderr)[-1500:]}")
+    out = parse_output(p.stdout)
+    out.update(wall_s=wall, x=read_dump(dump, system.n_balls) * sigma, reached=out.pop("worst") < 0.0,
+               dmin=math.nan)
     return out
 
 

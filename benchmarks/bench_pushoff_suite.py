@@ -7,19 +7,20 @@ runs that comparison on the cases of ``benchmarks/realistic.py`` (every window s
 faster one reported) and Fiber Studio's default schedule on the same random walk, once each (the steps are
 exact; the times are one run's, so read the ratios to a factor of about 1.5 on this shared machine).
 
-The push-off has one soft pair cut-off ``2 r``, so it takes the cases with one radius; the cases with
-``per_fiber`` or ``per_point`` radii are listed as not comparable (:func:`comparable`). Each row also gives the
-steps of the paper's round, which ``auto`` runs first and bit for bit wherever the paper's scheme accepts the
+Where the radii vary (``per_fiber``, ``per_point``), the push-off types its balls by radius bins, with the soft
+cut-off ``r_I + r_J`` per pair of types, and stops on each ball's own radius
+(:func:`benchmarks.bench_pushoff.lammps_input_radii`). Each row also gives the steps of the paper's round, which
+``auto`` runs first and bit for bit wherever the paper's scheme accepts the
 run (SPEC 3.8): those steps alone are a floor under Fiber Studio's time to hardcore.
 
-Figures (``run(quick)``; ``quick``: the first two comparable cases at the small scale), for each case ``{case}``:
+Figures (``run(quick)``; ``quick``: the first two cases at the small scale), for each case ``{case}``:
 ``{case}_balls``, ``{case}_lammps_s`` / ``_lammps_steps`` (the faster ramp to 0.1 r_min, set-up included),
 ``{case}_lammps_reached`` (1 if it got there within ``MAX_STEPS``), ``{case}_fs_s`` / ``_fs_steps`` (to
 converged and the end step), ``{case}_fs_tenth_steps``, ``{case}_fs_paper_steps`` (the paper's round),
 ``{case}_fs_over_lammps``, ``{case}_fs_hardcore`` (the independent check), ``{case}_{code}_kappa1`` /
 ``_kappa2`` / ``_beta`` over the walk's (``code``: ``lammps`` at its 0.1 r_min point, ``fs`` at hardcore);
 and ``cases``, ``cases_faster`` (Fiber Studio to hardcore in less time than LAMMPS to 0.1 r_min),
-``median_fs_over_lammps``, ``not_comparable``.
+``median_fs_over_lammps``.
 """
 
 from __future__ import annotations
@@ -38,12 +39,6 @@ from benchmarks.realistic import BENCH_SCALE, CASES, config
 MAX_STEPS = 20_000
 #: The structure figures recorded, each over the walk's.
 KEPT = ("kappa1", "kappa2", "beta")
-
-
-def comparable(name: str) -> bool:
-    """Whether a realistic case has one radius (the push-off's single soft cut-off ``2 r``)."""
-    fib = CASES[name]["fibers"]
-    return fib.get("radius_mode", "fixed") == "fixed" and not isinstance(fib["radius"], dict)
 
 
 def bench_case(name: str, exe: str, scale: float) -> dict:
@@ -94,7 +89,7 @@ def summary(rows: dict[str, dict]) -> dict[str, float]:
             "median_fs_over_lammps": statistics.median(ratios) if ratios else float("nan")}
 
 
-def report(rows: dict[str, dict], skipped: list[str], scale: float) -> list[str]:
+def report(rows: dict[str, dict], scale: float) -> list[str]:
     """The side-by-side table."""
     lines = [f"realistic suite (windows x {scale:g}) against the LAMMPS push-off (the faster of "
              f"{', '.join(p.name for p in PROTOCOLS)} to 0.1 r_min; one run each):",
@@ -112,8 +107,6 @@ def report(rows: dict[str, dict], skipped: list[str], scale: float) -> list[str]
                  f"{s['cases']:.0f} cases (median ratio {s['median_fs_over_lammps']:.2f}); 'paper': the steps of "
                  "auto's first round, the paper's scheme; '!': LAMMPS did not reach 0.1 r_min within "
                  f"{MAX_STEPS} steps, or Fiber Studio's end state overlaps")
-    if skipped:
-        lines.append(f"  not comparable (radii vary; the push-off has one cut-off 2 r): {', '.join(skipped)}")
     return lines
 
 
@@ -132,15 +125,14 @@ def run(quick: bool = False) -> dict[str, Any]:
 
     numba.set_num_threads(min(THREADS, numba.config.NUMBA_NUM_THREADS))
     _warm_up()
-    names = [n for n in CASES if comparable(n)]
-    skipped = [n for n in CASES if not comparable(n)]
+    names = list(CASES)
     scale = 1.0 if quick else BENCH_SCALE
     if quick:
         names = names[:2]
     rows = {name: bench_case(name, exe, scale) for name in names}
-    for line in report(rows, skipped, scale):
+    for line in report(rows, scale):
         print(line, file=sys.stderr)
-    out: dict[str, Any] = {"threads": float(numba.get_num_threads()), "not_comparable": ", ".join(skipped)}
+    out: dict[str, Any] = {"threads": float(numba.get_num_threads())}
     for name, r in rows.items():
         for k in ("balls", "lammps_s", "lammps_steps", "fs_s", "fs_steps", "fs_tenth_steps", "fs_paper_steps",
                   "fs_over_lammps") + tuple(f"{c}_{k}" for c in ("lammps", "fs") for k in KEPT):

@@ -153,6 +153,38 @@ def test_input_has_the_exclusions_ramp_dynamics_and_stop():
     assert re.search(r"^write_dump all custom final.dump id xu yu zu modify sort id", inp, re.M)
 
 
+def test_varied_radii_data_file_types_diameters_and_unit_masses(tmp_path):
+    """Varied radii: each ball's type is its radius bin, its diameter the stop's ``2 r - 0.1 r_min`` and its mass 1."""
+    s = chains(np.vstack([zigzag(6) + 3.0, zigzag(4) + [3.0, 3.0, 12.0]]), [0, 6, 10])
+    s.r = np.array([1.0, 1.004, 1.3, 1.3, 1.0, 2.0, 1.5, 1.5, 1.5, 1.5])  # 1.0 and 1.004 share a 0.01 bin
+    sigma = 2.0
+    types, tr = B.bin_types(s.r / sigma, B.RADIUS_BIN * 1.0 / sigma)
+    assert types.max() == 4 and types[0] == types[1] and types[2] != types[0]
+    np.testing.assert_allclose(tr[types - 1], s.r / sigma, atol=B.RADIUS_BIN)
+    t = B.topology(s.offsets, s.d_orig, s.a_orig, 5, scale=sigma)
+    stop = (2.0 * s.r - B.TARGET * 1.0) / sigma
+    n = B.write_pushoff_data_radii(tmp_path / "c.data", s.x / sigma, s.offsets, s.box / sigma, t, types, stop)
+    text = (tmp_path / "c.data").read_text()
+    assert n == 10 and "4 atom types" in text and "Masses" not in text
+    atoms = _section(text, "Atoms # hybrid", n)
+    np.testing.assert_array_equal(atoms[:, 1], types)
+    np.testing.assert_array_equal(atoms[:, 5], [1] * 6 + [2] * 4)  # molecule = fiber
+    np.testing.assert_allclose(atoms[:, 2:5] + atoms[:, 8:11] * 10.0, s.x / sigma, atol=1e-9)
+    np.testing.assert_allclose(atoms[:, 6], stop, rtol=1e-11)
+    np.testing.assert_allclose(atoms[:, 7] * math.pi / 6.0 * atoms[:, 6] ** 3, 1.0, rtol=1e-9)  # mass 1
+    inp = B.lammps_input_radii("c.data", "d.dump", t, B.PROTOCOLS[0], 2, tr, max_steps=99)
+    lines = inp.splitlines()
+    assert "atom_style hybrid angle sphere" in lines
+    coeffs = [ln.split() for ln in lines if ln.startswith("pair_coeff")]
+    assert len(coeffs) == 4 * 5 // 2  # every pair of types once
+    for c in coeffs:
+        i, j = int(c[1]), int(c[2])
+        assert i <= j and float(c[3]) == 0.0 and float(c[4]) == pytest.approx(tr[i - 1] + tr[j - 1], rel=1e-12)
+    assert "compute pd all pair/local dist cutoff radius" in lines
+    assert f"fix stop all halt {B.CHECK_EVERY} v_worst < 0.0 error continue message no" in lines
+    assert "fix ramp all adapt 1 pair soft a * * v_a" in lines and "run 99" in lines
+
+
 def test_parse_output_and_read_dump(tmp_path):
     out = ("LAMMPS (22 Jul 2025)\nPUSHOFF_T100.25\nLoop time of 0.4 on 2 procs for 55 steps with 10 atoms\n\n"
            "Performance: 1 tau/day\n150.0% CPU use with 1 MPI tasks x 2 OpenMP threads\n"
@@ -244,3 +276,26 @@ def test_lammps_leaves_out_exactly_the_related_pairs(tmp_path):
         assert res["dmin"] * 2.0 == pytest.approx(want, rel=1e-9)
         np.testing.assert_allclose(res["x"], s.x, atol=1e-9)
     assert mins[0] < mins[1] < 2.0  # the two relations differ on this chain
+    # varied radii: LAMMPS lists exactly the non-related pairs overlapping by more than 0.1 r_min, on each ball's
+    # own radius (a zero-step run stops at once only where there is none)
+    s.r = np.linspace(0.9, 1.3, s.n_balls)
+    i, j = np.triu_indices(s.n_balls, 1)
+    keep = ~((fid[i] == fid[j]) & (j - i <= 5))
+    over = (s.r[i] + s.r[j] - d[i, j])[keep]
+    assert over.max() > B.TARGET * 0.9
+    work = tmp_path / "radii"
+    work.mkdir()
+    res = B.run_lammps(exe, s, 5, B.PROTOCOLS[0], work, threads=1, max_steps=0)
+    assert res["steps"] == 0 and not res["reached"]
+    np.testing.assert_allclose(res["x"], s.x, atol=1e-9)
+    wants = []
+    # smaller radii: every pair's overlap falls by shift and r_min by shift / 2, so the second is just clear
+    for shift in (0.0, (over.max() - B.TARGET * 0.9) / (1.0 - B.TARGET / 2.0) + 1e-6):
+        s.r = np.linspace(0.9, 1.3, s.n_balls) - shift / 2.0
+        work = tmp_path / f"radii{shift:.3f}"
+        work.mkdir()
+        res = B.run_lammps(exe, s, 5, B.PROTOCOLS[0], work, threads=1, max_steps=0)
+        want = bool(np.max((s.r[i] + s.r[j] - d[i, j])[keep]) <= B.TARGET * float(s.r.min()))
+        assert res["reached"] == want
+        wants.append(want)
+    assert wants == [False, True]

@@ -1,7 +1,7 @@
 """Structural tests of the realistic suite against the LAMMPS push-off (``benchmarks/bench_pushoff_suite.py``).
 
-``make test`` does not install LAMMPS, so these check the parts that do not run it: which cases are compared,
-the counts and the table, and the note without LAMMPS. The push-off itself is tested in
+``make test`` does not install LAMMPS, so these check the parts that do not run it: the cases, the counts and the
+table, and the note without LAMMPS. The push-off itself is tested in
 ``test_bench_pushoff.py``.
 """
 
@@ -13,18 +13,16 @@ from benchmarks import bench_pushoff_suite as S
 from benchmarks.realistic import CASES, config
 
 
-def test_the_compared_cases_are_exactly_those_with_one_radius():
+def test_every_case_of_the_suite_is_compared_and_its_radii_mode_reaches_the_push_off():
+    """The push-off takes every case: one radius through the single cut-off, varied radii through the typed one."""
     from engine.randomwalk import random_walk
 
-    names = [n for n in CASES if S.comparable(n)]
-    others = [n for n in CASES if not S.comparable(n)]
-    assert names and others and len(names) + len(others) == len(CASES)
-    for n in names:  # the walk of a compared case has one radius (the push-off's single cut-off 2 r)
-        cfg = config(n, 0.5)
-        r = random_walk(cfg).r
-        assert r.size == 0 or float(r.min()) == float(r.max()), n
-    for n in others:
-        assert config(n).fibers.radius_mode in ("per_fiber", "per_point"), n
+    modes = {config(n).fibers.radius_mode for n in CASES}
+    assert modes == {"fixed", "per_fiber", "per_point"}
+    for n in CASES:
+        if config(n).fibers.radius_mode != "fixed":
+            r = random_walk(config(n, 0.5)).r
+            assert r.size == 0 or float(r.max()) > float(r.min()), n  # takes the varied-radii input
 
 
 def _row(fs_s: float, lammps_s: float, hardcore: bool = True, reached: bool = True) -> dict:
@@ -43,15 +41,14 @@ def test_summary_counts_a_case_faster_only_when_hardcore_against_a_push_off_that
     assert math.isnan(S.summary({})["median_fs_over_lammps"])
 
 
-def test_report_has_a_line_per_case_the_count_and_the_cases_left_out():
+def test_report_has_a_line_per_case_and_the_count():
     rows = {"thin-r0.5": _row(2.0, 0.5), "planar-r1": _row(1.0, 0.25, reached=False)}
-    lines = S.report(rows, ["per-fiber-gamma"], 1.6)
-    assert len(lines) == 2 + 2 + 2
+    lines = S.report(rows, 1.6)
+    assert len(lines) == 2 + 2 + 1
     assert lines[2].split()[0] == "thin-r0.5" and "4.00" in lines[2]
     assert lines[2].split("|")[-3:] == ["   0.50 0.60 ", "   0.90 1.00 ", "   1.00 1.00"]  # kappa1, kappa2, beta
     assert "!" in lines[3].split("|")[1]  # the push-off that did not reach 0.1 r_min is marked
     assert "on 0 of 2 cases" in lines[4] and "median ratio 4.00" in lines[4]
-    assert lines[5].endswith("per-fiber-gamma")
 
 
 def test_run_without_lammps_returns_a_note(monkeypatch):

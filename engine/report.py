@@ -74,6 +74,53 @@ def density_warning(cfg: Config, q: dict | None = None) -> str:
             "the packing will end with overlaps")
 
 
+def related_path_floor(softshell: float, max_overlap: float) -> int:
+    """The smallest ``packing.related_path`` with which a straight chain of the walk can be accepted as it is.
+
+    A chain steps ``r / 2`` (SPEC 2.3), so balls ``k`` steps apart start at most ``k r / 2`` apart and overlap
+    by at least ``(2 s - k / 2) r`` (softshell ``s``). The first pair that repels is ``k = related_path + 1``
+    apart; unstretched, it can be accepted only if that least overlap is below ``max_overlap`` (in r_min):
+    ``related_path + 1 > 2 (2 s - max_overlap)``.
+    """
+    return max(0, math.floor(2.0 * (2.0 * float(softshell) - float(max_overlap))))
+
+
+def related_path_warning(cfg: Config, q: dict | None = None) -> str:
+    """A warning for a ``packing.related_path`` below :func:`related_path_floor`, or empty: the balls that repel
+    first along a fiber start closer than their contact distance, so the packing can only be accepted once the
+    fibers have stretched, by at least ``(2 s - max_overlap) / (k / 2) - 1`` (the run then converges with its
+    chains pulled apart, or ends with overlaps). Exact for fibers of one radius (``fixed`` and ``per_fiber``);
+    with ``per_point`` radii, for the mean radius. Fibers too short to hold such a pair (from the mean length
+    and radius) get no warning."""
+    pk = cfg.packing
+    rp, s, mo = int(pk.related_path), float(pk.softshell), float(pk.max_overlap)
+    need = related_path_floor(s, mo)
+    if rp >= need:
+        return ""
+    try:
+        qq = q or requested(cfg)
+        balls = math.floor(2.0 * float(qq["length"]) / float(qq["radius"]) + 0.5) + 1  # the walk's count
+    except (ArithmeticError, ValueError, TypeError):
+        return ""
+    k = rp + 1
+    if not balls > k:  # no fiber of the mean length holds two balls k steps apart (also NaN)
+        return ""
+    least = 2.0 * s - 0.5 * k
+    stretch = (2.0 * s - mo) / (0.5 * k) - 1.0
+    steps = "step" if k == 1 else "steps"
+    return (f"packing.related_path = {rp} lets balls {k} {steps} apart along a fiber repel, but a chain steps r/2, "
+            f"so they start at most {0.5 * k:g} r apart, overlapping by at least {least:g} r: to be accepted "
+            f"(packing.max_overlap = {mo:g} r_min) the fibers must stretch by at least {100.0 * stretch:.0f} %; "
+            f"use at least {need} (the default is 5)")
+
+
+def packing_warning(cfg: Config, q: dict | None = None) -> str:
+    """What ``fiberstudio pack``, the GUI's parameter panel and ``fiberstudio.pack`` warn of before packing (empty
+    if nothing): a request no hardcore packing holds (:func:`density_warning`) and a ``related_path`` that only
+    stretched fibers can be accepted with (:func:`related_path_warning`), joined by ``"; "``."""
+    return "; ".join(w for w in (density_warning(cfg, q), related_path_warning(cfg, q)) if w)
+
+
 def contact_distance(cfg: Config, system) -> float:
     """``analysis.contact_distance``, or 5 % of the mean radius when it is not set."""
     d = cfg.get("analysis.contact_distance")

@@ -335,7 +335,8 @@ def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str
     -------
     Result
         Whatever the status; a failed end step is in ``report["error"]``. A request no hardcore packing holds
-        is warned of (``UserWarning``, `engine.report.density_warning`) before it is packed.
+        or a ``packing.related_path`` that only stretched fibers can be accepted with is warned of (``UserWarning``,
+        `engine.report.packing_warning`) before it is packed.
     """
     from engine import tuning
     from fiberstudio.jobs.pack import pack_config
@@ -347,9 +348,9 @@ def pack(cfg: Config | Mapping[str, Any] | str | os.PathLike[str], schedule: str
     if seed is not None:
         values["seed"] = seed
     c = c.with_values(values)
-    from engine.report import density_warning
+    from engine.report import packing_warning
 
-    if text := density_warning(c):  # what `fiberstudio pack` warns of
+    if text := packing_warning(c):  # what `fiberstudio pack` warns of
         warnings.warn(text, UserWarning, stacklevel=2)
     with tuning.threads(threads):
         packed = pack_config(c, quiet=not progress)

@@ -591,9 +591,9 @@ class ParamPanel(QtWidgets.QWidget):
             count = f"{fib.count} fibers" if fib.count is not None else f"fibers up to {q['volume_fraction']:.1%}"
             text = (f"{count}, requested volume fraction {q['volume_fraction']:.2%}, "
                     f"aspect ratio {(2 * q['radius'] + q['length']) / (2 * q['radius']):.3g}")
-            from engine.report import density_warning
+            from engine.report import packing_warning
 
-            if warning := density_warning(cfg, q):  # what `fiberstudio pack` warns of before packing
+            if warning := packing_warning(cfg, q):  # what `fiberstudio pack` warns of before packing
                 text += f"<br><span style='color:#c62828'>{html.escape(warning)}</span>"
             self.summary.setText(text)
         except Exception:  # a summary is a courtesy

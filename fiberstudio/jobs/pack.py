@@ -40,7 +40,7 @@ from engine.errors import ConfigError, StateError
 from engine.files import remove_stale_temporaries, write_json
 from engine.packer import Packer
 from engine.randomwalk import random_walk
-from engine.report import build_report, density_warning, write_history_csv
+from engine.report import build_report, packing_warning, write_history_csv
 from engine.runner import Observer, Runner
 from engine.schedule import schedule_of
 from engine.status import STATUSES, Status
@@ -596,7 +596,8 @@ def run_pack(cfg: Config | None, out: str | Path, *, quiet: bool = True, checkpo
         ``out`` (:func:`check_paths`) but ``contacts.csv``.
     warn : callable, optional
         Told, once the random walk of a fresh run succeeded and before it is packed, of a request no hardcore
-        packing holds (`engine.report.density_warning`).
+        packing holds, or of a ``packing.related_path`` that only stretched fibers can be accepted with
+        (`engine.report.packing_warning`).
     guard : OutputGuard, optional
         The ``pack`` command's rules (:func:`check_paths` for its inputs and outputs, :func:`check_folder`),
         checked before anything is written; without it (sweeps, scripts) only ``contacts`` is checked.
@@ -678,7 +679,7 @@ def _run_pack_locked(cfg: Config | None, outp: Path, *, quiet: bool, checkpoint_
         schedule_of(cfg)  # an unknown schedule is refused before the random walk
         system = random_walk(cfg)
         runner = Runner(Packer(system, cfg))
-        if warn is not None and (text := density_warning(cfg)):
+        if warn is not None and (text := packing_warning(cfg)):
             warn(text)
         # the earlier run (and its checkpoint: never resume a new config from it) goes when this one has a file
         # to keep; the user's own output files in the folder go with it

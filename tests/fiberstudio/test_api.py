@@ -280,3 +280,5 @@ def test_pack_warns_of_a_request_no_hardcore_packing_holds(fs, small):
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         fs.pack(small.with_values({"packing.max_steps": 2}), progress=False)
+    with pytest.warns(UserWarning, match=r"packing.related_path = 1 .* stretch by at least 90 %"):
+        fs.pack(small.with_values({"packing.related_path": 1, "packing.max_steps": 2}), progress=False)

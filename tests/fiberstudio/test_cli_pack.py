@@ -391,3 +391,18 @@ def test_a_request_no_hardcore_packing_holds_is_warned_before_the_run(tmp_path, 
     assert density_warning(ok) == ""
     many = Config({"window": {"size": 20.0}, "fibers": {"count": 400, "length": 8.0, "radius": 1.5}})
     assert "fibers.count = 400" in density_warning(many)
+
+
+def test_a_related_path_that_forces_the_fibers_to_stretch_is_warned_before_the_run(tmp_path, capsys):
+    """``packing.related_path = 2`` lets balls 3 steps (1.5 r) apart repel: pack says on stderr, before packing,
+    that the fibers must stretch by 27 % to be accepted, naming the key, the value and the floor; the default is
+    not warned (the test above)."""
+    from fiberstudio.cli import main
+
+    (tmp_path / "c.toml").write_text(GOOD + "[packing]\nmax_steps = 3\nrelated_path = 2\n", encoding="utf-8")
+    main(["pack", str(tmp_path / "c.toml"), "-o", str(tmp_path / "a"), "--quiet", "--no-snapshot"])
+    cap = capsys.readouterr()
+    warned = [line for line in cap.err.splitlines() if line.startswith("warning:")]
+    assert len(warned) == 1 and warned[0].startswith("warning: packing.related_path = 2 lets balls 3 steps")
+    assert "stretch by at least 27 %" in warned[0] and "use at least 3" in warned[0]
+    assert report(tmp_path, "a")["steps"] == 3  # warned, and packed all the same

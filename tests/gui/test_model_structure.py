@@ -107,8 +107,9 @@ def test_the_panel_shows_the_structure_kept_until_a_new_system(win, qtbot):
 
 @gui_test
 def test_the_panel_warns_of_a_request_no_hardcore_packing_holds(win, qtbot):
-    """The parameter panel's summary shows `fiberstudio pack`'s warning (`engine.report.density_warning`) for a
-    volume fraction above the densest packing of cylinders, naming the key, and drops it for one that fits."""
+    """The parameter panel's summary shows `fiberstudio pack`'s warning (`engine.report.packing_warning`) for a
+    volume fraction above the densest packing of cylinders, naming the key, drops it for one that fits, and
+    shows the one for a related_path too small for the fibers as walked."""
     from engine.presets import preset
 
     summary = child(win, "configSummary")
@@ -119,3 +120,7 @@ def test_the_panel_warns_of_a_request_no_hardcore_packing_holds(win, qtbot):
     win.panel.set_config(cfg.with_values({"fibers.volume_fraction": 0.5}))
     qtbot.waitUntil(lambda: "requested volume fraction 50.00%" in summary.text(), timeout=WAIT)
     assert "hardcore" not in summary.text()
+    # and of a related_path with which only stretched fibers are accepted (engine.report.packing_warning)
+    win.panel.set_config(cfg.with_values({"fibers.volume_fraction": 0.5, "packing.related_path": 1}))
+    qtbot.waitUntil(lambda: "packing.related_path = 1" in summary.text(), timeout=WAIT)
+    assert "stretch by at least 90 %" in summary.text() and "hardcore" not in summary.text()

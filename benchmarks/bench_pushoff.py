@@ -219,36 +219,45 @@ def topology(offsets: np.ndarray, d_orig: np.ndarray, a_orig: np.ndarray, relate
     return Topology(bonds, blen, zero_type, angles, aval, int(related_path))
 
 
+def _wrapped(x: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unwrapped centres ``x`` wrapped into ``[0, box)`` (a rounding that gives exactly ``box`` becomes 0), and
+    their image flags."""
+    img = np.floor(x / box).astype(np.int64)
+    xw = x - img * box
+    over = xw >= box  # rounding can give exactly box
+    img += over
+    return np.clip(np.where(over, xw - box, xw), 0.0, None), img
+
+
+def _write_data(path: Path, title: str, n_types: int, box: np.ndarray, topo: Topology, atoms_head: str,
+                atoms: np.ndarray, fmt: str) -> None:
+    """A LAMMPS data file: the counts, the box, ``atoms_head`` (the Masses section, if any, and the Atoms
+    header), the ``atoms`` rows, then the bonds and angles of ``topo``."""
+    with open(path, "w") as f:
+        f.write(f"{title}\n\n")
+        f.write(f"{atoms.shape[0]} atoms\n{len(topo.bonds)} bonds\n{len(topo.angles)} angles\n{n_types} atom types\n"
+                f"{max(topo.n_bond_types, 1)} bond types\n{max(len(topo.angle_values), 1)} angle types\n\n")
+        for k, ax in enumerate("xyz"):
+            f.write(f"0.0 {float(box[k])!r} {ax}lo {ax}hi\n")
+        f.write(atoms_head)
+        np.savetxt(f, atoms, fmt=fmt)
+        for name, rows in (("Bonds", topo.bonds), ("Angles", topo.angles)):
+            if len(rows):
+                f.write(f"\n{name}\n\n")
+                np.savetxt(f, np.column_stack([np.arange(1, len(rows) + 1), rows[:, 0], rows[:, 1:] + 1]), fmt="%d")
+
+
 def write_pushoff_data(path: Path, x: np.ndarray, offsets: np.ndarray, box: np.ndarray, topo: Topology) -> int:
     """Write chains (centres ``x`` unwrapped, in LAMMPS's units) and ``topo`` as an ``atom_style angle`` data
     file, the coordinates wrapped into ``[0, box)`` with image flags. Returns the number of atoms."""
     x = np.asarray(x, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
     n = x.shape[0]
-    nf = offsets.shape[0] - 1
-    img = np.floor(x / box).astype(np.int64)
-    xw = x - img * box
-    over = xw >= box  # rounding can give exactly box
-    img += over
-    xw = np.clip(np.where(over, xw - box, xw), 0.0, None)
-    mol = np.repeat(np.arange(1, nf + 1), np.diff(offsets))
-    with open(path, "w") as f:
-        f.write("Fiber Studio push-off chains\n\n")
-        f.write(f"{n} atoms\n{len(topo.bonds)} bonds\n{len(topo.angles)} angles\n1 atom types\n"
-                f"{max(topo.n_bond_types, 1)} bond types\n{max(len(topo.angle_values), 1)} angle types\n\n")
-        for k, ax in enumerate("xyz"):
-            f.write(f"0.0 {float(box[k])!r} {ax}lo {ax}hi\n")
-        f.write("\nMasses\n\n1 1.0\n\nAtoms # angle\n\n")
-        cols = np.column_stack([np.arange(1, n + 1), mol, np.ones(n, dtype=np.int64)])
-        np.savetxt(f, np.column_stack([cols, xw, img]), fmt="%d %d %d %.12g %.12g %.12g %d %d %d")
-        if len(topo.bonds):
-            bb = topo.bonds
-            f.write("\nBonds\n\n")
-            np.savetxt(f, np.column_stack([np.arange(1, len(bb) + 1), bb[:, 0], bb[:, 1:] + 1]), fmt="%d")
-        if len(topo.angles):
-            aa = topo.angles
-            f.write("\nAngles\n\n")
-            np.savetxt(f, np.column_stack([np.arange(1, len(aa) + 1), aa[:, 0], aa[:, 1:] + 1]), fmt="%d")
+    xw, img = _wrapped(x, box)
+    mol = np.repeat(np.arange(1, offsets.shape[0]), np.diff(offsets))
+    atoms = np.column_stack([np.arange(1, n + 1), mol, np.ones(n, dtype=np.int64), xw, img])
+    _write_data(path, "Fiber Studio push-off chains", 1, box, topo, "\nMasses\n\n1 1.0\n\nAtoms # angle\n\n", atoms,
+                "%d %d %d %.12g %.12g %.12g %d %d %d")
     return n
 
 
@@ -260,32 +269,12 @@ def write_pushoff_data_radii(path: Path, x: np.ndarray, offsets: np.ndarray, box
     x = np.asarray(x, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
     n = x.shape[0]
-    nf = offsets.shape[0] - 1
-    img = np.floor(x / box).astype(np.int64)
-    xw = x - img * box
-    over = xw >= box
-    img += over
-    xw = np.clip(np.where(over, xw - box, xw), 0.0, None)
-    mol = np.repeat(np.arange(1, nf + 1), np.diff(offsets))
+    xw, img = _wrapped(x, box)
+    mol = np.repeat(np.arange(1, offsets.shape[0]), np.diff(offsets))
     diam = np.asarray(stop_diameter, dtype=np.float64)
-    dens = 6.0 / (math.pi * diam**3)
-    with open(path, "w") as f:
-        f.write("Fiber Studio push-off chains, varied radii\n\n")
-        f.write(f"{n} atoms\n{len(topo.bonds)} bonds\n{len(topo.angles)} angles\n{int(types.max(initial=1))} atom "
-                f"types\n{max(topo.n_bond_types, 1)} bond types\n{max(len(topo.angle_values), 1)} angle types\n\n")
-        for k, ax in enumerate("xyz"):
-            f.write(f"0.0 {float(box[k])!r} {ax}lo {ax}hi\n")
-        f.write("\nAtoms # hybrid\n\n")
-        np.savetxt(f, np.column_stack([np.arange(1, n + 1), types, xw, mol, diam, dens, img]),
-                   fmt="%d %d %.12g %.12g %.12g %d %.12g %.12g %d %d %d")
-        if len(topo.bonds):
-            bb = topo.bonds
-            f.write("\nBonds\n\n")
-            np.savetxt(f, np.column_stack([np.arange(1, len(bb) + 1), bb[:, 0], bb[:, 1:] + 1]), fmt="%d")
-        if len(topo.angles):
-            aa = topo.angles
-            f.write("\nAngles\n\n")
-            np.savetxt(f, np.column_stack([np.arange(1, len(aa) + 1), aa[:, 0], aa[:, 1:] + 1]), fmt="%d")
+    atoms = np.column_stack([np.arange(1, n + 1), types, xw, mol, diam, 6.0 / (math.pi * diam**3), img])
+    _write_data(path, "Fiber Studio push-off chains, varied radii", int(types.max(initial=1)), box, topo,
+                "\nAtoms # hybrid\n\n", atoms, "%d %d %.12g %.12g %.12g %d %.12g %.12g %d %d %d")
     return n
 
 
@@ -311,16 +300,25 @@ def lammps_input(data: str, dump: str, topo: Topology, proto: Protocol, threads:
     until the smallest non-excluded pair distance is at least ``dmin_stop`` (looked at every ``check_every``
     steps) or ``max_steps``; print the wall clock before and after the run; dump the unwrapped centres."""
     # every excluded pair is a 1-2 pair (a chain bond or an exclusion bond): only those are left out
+    stop = (f"compute pd all pair/local dist\ncompute dmin all reduce min c_pd inputs local\nvariable dmin equal "
+            f"c_dmin\nfix stop all halt {check_every} v_dmin >= {dmin_stop!r} error continue message no")
+    return _input(data, dump, topo, proto, threads, "angle", "pair_style soft 1.0\npair_coeff * * 0.0 1.0", stop,
+                  "dmin", max_steps)
+
+
+def _input(data: str, dump: str, topo: Topology, proto: Protocol, threads: int, atom_style: str, pair: str,
+           stop: str, value: str, max_steps: int) -> str:
+    """The push-off input around its atom style, ``pair`` lines and ``stop`` lines; prints ``PUSHOFF value``."""
+    # every excluded pair is a 1-2 pair (a chain bond or an exclusion bond): only those are left out
     special = "special_bonds lj 0.0 1.0 1.0" if topo.related_path >= 1 else "special_bonds lj 1.0 1.0 1.0"
     return f"""units lj
-atom_style angle
+atom_style {atom_style}
 boundary p p p
 package omp {threads}
 suffix omp
 {special}
 read_data {data}
-pair_style soft 1.0
-pair_coeff * * 0.0 1.0
+{pair}
 {coefficient_lines(topo, proto)}
 neighbor {SKIN} bin
 neigh_modify every 1 delay 0 check yes
@@ -329,16 +327,13 @@ fix ramp all adapt 1 pair soft a * * v_a
 fix move all nve/limit {proto.xmax!r}
 fix damp all viscous {proto.gamma!r}
 timestep {proto.dt!r}
-compute pd all pair/local dist
-compute dmin all reduce min c_pd inputs local
-variable dmin equal c_dmin
-fix stop all halt {check_every} v_dmin >= {dmin_stop!r} error continue message no
+{stop}
 thermo_style custom step pe ebond eangle v_a
 thermo 0
 shell date +PUSHOFF_T%s.%N
 run {max_steps}
 shell date +PUSHOFF_T%s.%N
-print "PUSHOFF dmin ${{dmin}} step $(step)"
+print "PUSHOFF {value} ${{{value}}} step $(step)"
 write_dump all custom {dump} id xu yu zu modify sort id format float %.12g
 """
 
@@ -353,39 +348,13 @@ def lammps_input_radii(data: str, dump: str, topo: Topology, proto: Protocol, th
     so it lists exactly the pairs overlapping by more than ``TARGET r_min``; the run halts once there is none
     (``compute reduce max`` gives -1e20 for an empty list). Prints ``PUSHOFF worst`` (that largest distance;
     negative once clear)."""
-    special = "special_bonds lj 0.0 1.0 1.0" if topo.related_path >= 1 else "special_bonds lj 1.0 1.0 1.0"
     rr = np.asarray(type_radii, dtype=np.float64)
-    pairs = "\n".join(f"pair_coeff {i + 1} {j + 1} 0.0 {float(rr[i] + rr[j])!r}"
-                      for i in range(rr.size) for j in range(i, rr.size))
-    return f"""units lj
-atom_style hybrid angle sphere
-boundary p p p
-package omp {threads}
-suffix omp
-{special}
-read_data {data}
-pair_style soft {float(2.0 * rr.max())!r}
-{pairs}
-{coefficient_lines(topo, proto)}
-neighbor {SKIN} bin
-neigh_modify every 1 delay 0 check yes
-variable a equal "{proto.rate!r} * step"
-fix ramp all adapt 1 pair soft a * * v_a
-fix move all nve/limit {proto.xmax!r}
-fix damp all viscous {proto.gamma!r}
-timestep {proto.dt!r}
-compute pd all pair/local dist cutoff radius
-compute worst all reduce max c_pd inputs local
-variable worst equal c_worst
-fix stop all halt {check_every} v_worst < 0.0 error continue message no
-thermo_style custom step pe ebond eangle v_a
-thermo 0
-shell date +PUSHOFF_T%s.%N
-run {max_steps}
-shell date +PUSHOFF_T%s.%N
-print "PUSHOFF worst ${{worst}} step $(step)"
-write_dump all custom {dump} id xu yu zu modify sort id format float %.12g
-"""
+    pair = "\n".join([f"pair_style soft {float(2.0 * rr.max())!r}"]
+                     + [f"pair_coeff {i + 1} {j + 1} 0.0 {float(rr[i] + rr[j])!r}"
+                        for i in range(rr.size) for j in range(i, rr.size)])
+    stop = (f"compute pd all pair/local dist cutoff radius\ncompute worst all reduce max c_pd inputs local\n"
+            f"variable worst equal c_worst\nfix stop all halt {check_every} v_worst < 0.0 error continue message no")
+    return _input(data, dump, topo, proto, threads, "hybrid angle sphere", pair, stop, "worst", max_steps)
 
 
 def read_dump(path: Path, n: int) -> np.ndarray:
@@ -430,36 +399,19 @@ def run_lammps(exe: str, system: Any, related_path: int, proto: Protocol, work: 
     and the stop measured on each ball's own radius (:func:`lammps_input_radii`); ``dmin`` is then NaN.
     """
     rmin = float(system.r.min()) if system.n_balls else 1.0
-    if system.n_balls and float(system.r.max()) != rmin:
-        return _run_lammps_radii(exe, system, related_path, proto, work, threads, target, max_steps)
-    sigma = 2.0 * float(system.r.max())
-    topo = topology(system.offsets, system.d_orig, system.a_orig, related_path, scale=sigma)
-    data, dump, inp = work / "chains.data", work / "final.dump", work / f"in.{proto.name}"
-    write_pushoff_data(data, system.x / sigma, system.offsets, system.box / sigma, topo)
-    dmin_stop = (2.0 * rmin - target * rmin) / sigma
-    inp.write_text(lammps_input(data.name, dump.name, topo, proto, threads, dmin_stop, max_steps))
-    t0 = time.perf_counter()
-    p = subprocess.run([exe, "-in", inp.name, "-log", "none", "-echo", "none", "-nocite"], capture_output=True,
-                       text=True, cwd=str(work), env=lammps_env(exe, threads), timeout=3600)
-    wall = time.perf_counter() - t0
-    if p.returncode != 0:
-        raise RuntimeError(f"LAMMPS failed ({p.returncode}): {(p.stdout + p.stderr)[-1500:]}")
-    out = parse_output(p.stdout)
-    out.update(wall_s=wall, x=read_dump(dump, system.n_balls) * sigma, reached=out["dmin"] >= dmin_stop)
-    return out
-
-
-def _run_lammps_radii(exe: str, system: Any, related_path: int, proto: Protocol, work: Path, threads: int,
-                      target: float, max_steps: int) -> dict:
-    """:func:`run_lammps` for varied radii."""
-    rmin = float(system.r.min())
+    varied = bool(system.n_balls) and float(system.r.max()) != rmin
     sigma = 2.0 * rmin
-    types, type_radii = bin_types(system.r / sigma, RADIUS_BIN * rmin / sigma)
     topo = topology(system.offsets, system.d_orig, system.a_orig, related_path, scale=sigma)
     data, dump, inp = work / "chains.data", work / "final.dump", work / f"in.{proto.name}"
-    write_pushoff_data_radii(data, system.x / sigma, system.offsets, system.box / sigma, topo, types,
-                             (2.0 * system.r - target * rmin) / sigma)
-    inp.write_text(lammps_input_radii(data.name, dump.name, topo, proto, threads, type_radii, max_steps))
+    if varied:
+        types, type_radii = bin_types(system.r / sigma, RADIUS_BIN * rmin / sigma)
+        write_pushoff_data_radii(data, system.x / sigma, system.offsets, system.box / sigma, topo, types,
+                                 (2.0 * system.r - target * rmin) / sigma)
+        inp.write_text(lammps_input_radii(data.name, dump.name, topo, proto, threads, type_radii, max_steps))
+    else:
+        write_pushoff_data(data, system.x / sigma, system.offsets, system.box / sigma, topo)
+        dmin_stop = (2.0 * rmin - target * rmin) / sigma
+        inp.write_text(lammps_input(data.name, dump.name, topo, proto, threads, dmin_stop, max_steps))
     t0 = time.perf_counter()
     p = subprocess.run([exe, "-in", inp.name, "-log", "none", "-echo", "none", "-nocite"], capture_output=True,
                        text=True, cwd=str(work), env=lammps_env(exe, threads), timeout=3600)
@@ -467,8 +419,11 @@ def _run_lammps_radii(exe: str, system: Any, related_path: int, proto: Protocol,
     if p.returncode != 0:
         raise RuntimeError(f"LAMMPS failed ({p.returncode}): {(p.stdout + p.stderr)[-1500:]}")
     out = parse_output(p.stdout)
-    out.update(wall_s=wall, x=read_dump(dump, system.n_balls) * sigma, reached=out.pop("worst") < 0.0,
-               dmin=math.nan)
+    out.update(wall_s=wall, x=read_dump(dump, system.n_balls) * sigma)
+    if varied:
+        out.update(reached=out.pop("worst") < 0.0, dmin=math.nan)
+    else:
+        out["reached"] = out["dmin"] >= dmin_stop
     return out
 
 
@@ -665,19 +620,32 @@ def report(rows: dict[str, dict], repeats: int) -> list[str]:
     return lines
 
 
-def run(quick: bool = False) -> dict[str, float | str]:
-    """The side-by-side benchmark (see the module docstring)."""
+NO_LAMMPS = "no LAMMPS found: pip install -e '.[reference]' (as make bench does), or set FIBERSTUDIO_LAMMPS"
+
+
+def prepare(name: str) -> str | None:
+    """LAMMPS's executable for benchmark ``name``, with numba at ``THREADS`` threads and its kernels compiled;
+    None (and :data:`NO_LAMMPS` on stderr) without LAMMPS."""
     exe = find_lammps()
     if exe is None:
-        msg = "no LAMMPS found: pip install -e '.[reference]' (as make bench does), or set FIBERSTUDIO_LAMMPS"
-        print(f"bench_pushoff: {msg}", file=sys.stderr)
-        return {"note": msg}
+        print(f"{name}: {NO_LAMMPS}", file=sys.stderr)
+        return None
     import numba
 
     from benchmarks.bench_engine import _warm_up
 
     numba.set_num_threads(min(THREADS, numba.config.NUMBA_NUM_THREADS))
     _warm_up()
+    return exe
+
+
+def run(quick: bool = False) -> dict[str, float | str]:
+    """The side-by-side benchmark (see the module docstring)."""
+    exe = prepare("bench_pushoff")
+    if exe is None:
+        return {"note": NO_LAMMPS}
+    import numba
+
     names = ["planar"] if quick else list(CASES)
     repeats = 1 if quick else REPEATS
     rows = {name: summarise(bench_case(name, exe, repeats)) for name in names}

@@ -31,7 +31,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from benchmarks.bench_pushoff import PROTOCOLS, THREADS, max_overlap, run_fiberstudio, run_lammps, structure
+from benchmarks.bench_pushoff import NO_LAMMPS, PROTOCOLS, max_overlap, prepare, run_fiberstudio, run_lammps, structure
 from benchmarks.realistic import BENCH_SCALE, CASES, config
 
 #: LAMMPS's step cap on a suite case (the push-off reaches 0.1 r_min in 50-110 steps on the issue's cases; a
@@ -112,19 +112,11 @@ def report(rows: dict[str, dict], scale: float) -> list[str]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     """The comparison (see the module docstring)."""
-    from benchmarks.bench_lammps import find_lammps
-
-    exe = find_lammps()
+    exe = prepare("bench_pushoff_suite")
     if exe is None:
-        msg = "no LAMMPS found: pip install -e '.[reference]' (as make bench does), or set FIBERSTUDIO_LAMMPS"
-        print(f"bench_pushoff_suite: {msg}", file=sys.stderr)
-        return {"note": msg}
+        return {"note": NO_LAMMPS}
     import numba
 
-    from benchmarks.bench_engine import _warm_up
-
-    numba.set_num_threads(min(THREADS, numba.config.NUMBA_NUM_THREADS))
-    _warm_up()
     names = list(CASES)
     scale = 1.0 if quick else BENCH_SCALE
     if quick:

@@ -52,8 +52,8 @@ def test_report_has_a_line_per_case_and_the_count():
 
 
 def test_run_without_lammps_returns_a_note(monkeypatch):
-    from benchmarks import bench_lammps
+    from benchmarks import bench_pushoff
 
-    monkeypatch.setattr(bench_lammps, "find_lammps", lambda: None)
+    monkeypatch.setattr(bench_pushoff, "find_lammps", lambda: None)
     res = S.run(quick=True)
     assert list(res) == ["note"] and "reference" in res["note"]

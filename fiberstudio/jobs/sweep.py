@@ -918,6 +918,8 @@ def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], stat
     say(f"sweep: {n_all} realizations ({len(sweep.points)} points x {len(sweep.seeds)} seeds); "
         f"{skipped} finished already, {len(todo)} to run"
         + (f" ({n_resume} from a checkpoint)" if n_resume else "") + f" -> {outp}")
+    for line in point_warnings(todo):
+        say(line)
     if todo and workers == 0 and scheduler is None:
         kw = dict(checkpoint_every=sweep.checkpoint_every, exports=sweep.exports, snapshot=sweep.snapshot,
                   threads=threads, contacts=sweep.contacts)
@@ -941,6 +943,22 @@ def _run_sweep_locked(sweep: Sweep, outp: Path, say: Callable[[str], None], stat
         if r["status"] == "error":
             say(f"  {r['run_dir']}: {r.get('error', '')}")
     return SweepResult(outp, list(table.rows.values()), counts, len(todo), skipped)
+
+
+def point_warnings(todo: list[Realization]) -> list[str]:
+    """``sweep: warning: ...`` lines, one per point with realizations to run, of what ``fiberstudio pack`` warns
+    of before packing (`engine.report.packing_warning`: a request no hardcore packing holds, a related_path that
+    only stretched fibers are accepted with); the point is named by its swept values."""
+    from engine.report import packing_warning
+
+    out, seen = [], set()
+    for rz in todo:
+        if rz.point in seen:
+            continue
+        seen.add(rz.point)
+        if text := packing_warning(rz.config):
+            out.append(f"sweep: warning: point {label(rz.values)}: {text}")
+    return out
 
 
 def _probe(client: Any, outp: Path) -> None:

@@ -360,3 +360,25 @@ estimators = { every = 0 }
     assert out["paper"] == ("overlap_too_large", ["paper"])
     assert out["auto"][0] == "converged" and out["auto"][1][0] == "paper" and len(out["auto"][1]) >= 2
     assert out["two"][1] == ["a", "b"]
+
+
+def test_a_sweep_warns_once_per_point_of_what_pack_warns_of(tmp_path, one_thread):
+    """Before running, a sweep says ``fiberstudio pack``'s warning (`engine.report.packing_warning`) once for each
+    point that has it, whatever its seeds, naming the point by its swept values; points without one are quiet."""
+    from fiberstudio.jobs.sweep import point_warnings, run_sweep
+
+    sw = loads_sweep("seeds = [1, 2]\n" + BASE + '[grid]\n"packing.related_path" = [1, 5]\n'
+                     '"fibers.count" = [6, 400]\n')
+    lines = point_warnings(sw.realizations)
+    assert len(lines) == 3 and all(ln.startswith("sweep: warning: point ") for ln in lines)
+    by_point = {ln.split(": ")[2].removeprefix("point "): ln for ln in lines}
+    assert set(by_point) == {"packing.related_path=1, fibers.count=6", "packing.related_path=1, fibers.count=400",
+                             "packing.related_path=5, fibers.count=400"}
+    assert "packing.related_path = 1 lets balls 2 steps" in by_point["packing.related_path=1, fibers.count=6"]
+    assert "fibers.count = 400" in by_point["packing.related_path=5, fibers.count=400"]
+    said: list[str] = []
+    small = loads_sweep("seeds = [1, 2]\n" + BASE.replace("max_steps = 200", "max_steps = 2")
+                        + '[grid]\n"packing.related_path" = [1, 5]\n')
+    run_sweep(small, tmp_path / "out", workers=0, quiet=False, echo=said.append)
+    warned = [s for s in said if s.startswith("sweep: warning:")]
+    assert len(warned) == 1 and warned[0].startswith("sweep: warning: point packing.related_path=1: ")

@@ -8,7 +8,8 @@ the independent KD-tree check included) and prints one line each: status, second
 independent largest overlap and pair count, kappa1-hat, kappa2-hat and beta-hat over the walk's and the measured
 volume fraction's points from the request, the bands missed and the rounds that ran; the configuration itself
 (JSON, for ``fiberstudio pack``) where something failed. The last line counts the runs within every band.
-docs/schedules.md quotes seeds 101 (14) and 202 (12).
+docs/schedules.md quotes seeds 101 (14) and 202 (12). ``--outside`` draws beyond those ranges instead
+(:func:`draw_outside`; a draw the configuration refuses is listed as refused).
 """
 
 from __future__ import annotations
@@ -52,8 +53,60 @@ def draw(rng: np.random.Generator) -> dict:
     return d
 
 
+def draw_outside(rng: np.random.Generator) -> dict:
+    """One configuration beyond :func:`draw`'s ranges, as users bring them too: radius 0.3-6, aspect ratio 2-80,
+    windows 12-150 with at most ~15,000 balls, volume fraction 0.05-0.58 or (three times in ten) a fiber count
+    instead, lengths fixed or lognormal, gamma, normal or uniform, the three radius modes, an orientation tensor
+    (one time in four) or beta 0.02-50, kappa1 0, 1, 10 or 100 and kappa2 3-3000."""
+    r = float(np.exp(rng.uniform(np.log(0.3), np.log(6.0))))
+    chi = float(np.exp(rng.uniform(np.log(2.0), np.log(80.0))))
+    length = max(2.0 * r * (chi - 1.0), r)
+    for _ in range(200):
+        w = [float(np.exp(rng.uniform(np.log(max(12.0, 6.0 * r)), np.log(150.0)))) for _ in range(3)]
+        vf = float(rng.uniform(0.05, 0.58))
+        balls = vf * math.prod(w) / (4.0 / 3.0 * math.pi * r**3) * 1.6
+        if balls < 15000 and min(w) > 4.4 * r:
+            break
+    d: dict = {"seed": int(rng.integers(1, 10**6)), "window": {"size": [round(x, 2) for x in w]},
+               "estimators": {"every": 0}}
+    fib: dict = {}
+    ldist = rng.choice(["fixed", "lognormal", "gamma", "normal", "uniform"])
+    if ldist == "fixed":
+        fib["length"] = round(length, 2)
+    elif ldist == "uniform":
+        fib["length"] = {"dist": "uniform", "low": round(0.5 * length, 2), "high": round(1.5 * length, 2)}
+    else:
+        fib["length"] = {"dist": str(ldist), "mean": round(length, 2),
+                         "sd": round(length * float(rng.uniform(0.1, 0.4)), 2)}
+    mode = str(rng.choice(["fixed", "per_fiber", "per_point"]))
+    fib["radius"] = r if mode == "fixed" else {"dist": str(rng.choice(["lognormal", "gamma", "normal"])),
+                                               "mean": round(r, 3), "sd": round(r * float(rng.uniform(0.05, 0.3)), 3)}
+    if mode != "fixed":
+        fib["radius_mode"] = mode
+    if rng.random() < 0.3:  # a count instead of a fraction
+        vol = math.pi * r * r * length + 4 / 3 * math.pi * r**3
+        fib["count"] = max(1, int(vf * math.prod(w) / vol))
+    else:
+        fib["volume_fraction"] = round(vf, 3)
+    d["fibers"] = fib
+    if rng.random() < 0.25:  # a random symmetric tensor of trace 1
+        ev = rng.dirichlet([1, 1, 1])
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        t = q @ np.diag(ev) @ q.T
+        tensor = [[round(float(v), 4) for v in row] for row in t]
+        tensor[2][2] = round(tensor[2][2] + 1 - sum(tensor[i][i] for i in range(3)), 4)
+        d["orientation"] = {"tensor": tensor}
+    else:
+        d["orientation"] = {"beta": round(float(np.exp(rng.uniform(np.log(0.02), np.log(50.0)))), 3),
+                            "axis": str(rng.choice(["x", "y", "z"]))}
+    d["bending"] = {"kappa1": float(rng.choice([0.0, 1.0, 10.0, 100.0])),
+                    "kappa2": round(float(np.exp(rng.uniform(np.log(3.0), np.log(3000.0)))), 1)}
+    return d
+
+
 def main(argv: list[str] | None = None) -> int:
     from engine.config import Config
+    from engine.errors import ConfigError
     from engine.report import structure_line
     from engine.tuning import set_threads
 
@@ -61,13 +114,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=101, help="the sampler's seed (default 101)")
     ap.add_argument("--n", type=int, default=14, help="configurations to draw (default 14)")
     ap.add_argument("--threads", type=int, default=2, help="numba threads (default 2)")
+    ap.add_argument("--outside", action="store_true", help="draw beyond the issue's ranges (draw_outside)")
     args = ap.parse_args(argv)
     set_threads(args.threads)
     rng = np.random.default_rng(args.seed)
     within = 0
     for i in range(args.n):
-        d = draw(rng)
-        f = pack(Config(d))
+        d = draw_outside(rng) if args.outside else draw(rng)
+        try:
+            cfg = Config(d)
+        except ConfigError as e:  # an outside draw can ask for what the configuration refuses
+            print(i, "refused:", e, json.dumps(d), flush=True)
+            continue
+        f = pack(cfg)
         st = f["structure"] or {}
         missed = [k for k, ok in (st.get("within") or {}).items() if not ok]
         good = f["status"] == "converged" and f["independent_pairs"] == 0

@@ -166,8 +166,10 @@ class RunStarted(WorkerEvent):
 class RunStopped(WorkerEvent):
     """A run stopped. ``failure`` is set for :attr:`StopReason.NUMERICAL_ERROR` (``detail``: the engine's words).
 
-    ``max_steps`` is the packer's ``packing.max_steps`` at the stop (the not-converged dialog names it), and
-    ``warning`` `engine.report.density_warning` of its configuration, for a request no hardcore packing holds.
+    ``max_steps`` is the packer's ``packing.max_steps`` at the stop (the not-converged dialog names it),
+    ``warning`` `engine.report.density_warning` of its configuration, for a request no hardcore packing holds
+    (more steps will not help), and ``advice`` its `engine.report.related_path_warning` (more steps converge,
+    with the fibers stretched).
     """
 
     name: ClassVar[str] = "run_stopped"
@@ -179,6 +181,7 @@ class RunStopped(WorkerEvent):
     failure: FailureKind | None = None
     max_steps: int | None = None
     warning: str = ""
+    advice: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)

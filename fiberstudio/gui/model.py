@@ -134,15 +134,17 @@ def status_texts(snap: Any, rate: float, fps: float) -> StatusTexts:
 
 
 # ----------------------------------------------------------------------------------------------- dialogs
-def not_converged_text(max_steps: Any, step: int, warning: str = "") -> str:
-    """The "Not converged" dialog: more steps, or (``warning``: a request no hardcore packing holds) fewer fibers."""
+def not_converged_text(max_steps: Any, step: int, warning: str = "", advice: str = "") -> str:
+    """The "Not converged" dialog: more steps, or (``warning``: a request no hardcore packing holds) fewer fibers;
+    ``advice`` (`engine.report.related_path_warning`) is added to the first."""
     head = f"The packing did not converge within packing.max_steps = {max_steps} steps (step {step}).\n\n"
     if warning:
         return (head + warning[0].upper() + warning[1:] + ". More steps will not help: lower the volume fraction "
                 "(or the fiber count) and Generate again, or apply the End step anyway (the status stays "
                 "not_converged). Nothing is lost.")
+    note = f"\n\nNote: {advice}." if advice else ""
     return (head + "Raise packing.max_steps and press Run to go on, or apply the End step anyway "
-            "(the status stays not_converged). Nothing is lost.")
+            "(the status stays not_converged). Nothing is lost." + note)
 
 
 def numerical_error_text(failure: FailureKind | None, step: int, detail: str) -> str:
@@ -463,7 +465,7 @@ class AppModel:
         self.running = False
         out: list[Effect] = [RunActive(False)]
         if ev.reason is StopReason.NOT_CONVERGED:
-            out.append(ShowDialog("Not converged", not_converged_text(ev.max_steps, ev.step, ev.warning)))
+            out.append(ShowDialog("Not converged", not_converged_text(ev.max_steps, ev.step, ev.warning, ev.advice)))
         elif ev.reason is StopReason.NUMERICAL_ERROR:
             out.append(ShowDialog("Numerical error", numerical_error_text(ev.failure, ev.step, ev.detail)))
         elif ev.reason is StopReason.CONVERGED:

@@ -492,13 +492,14 @@ class PackWorker:
             max_steps = int(pk.config.get("packing.max_steps")) if pk else None
         except (TypeError, ValueError, KeyError):
             max_steps = None
-        warning = ""
+        warning = advice = ""
         if reason is StopReason.NOT_CONVERGED and pk is not None:
-            from engine.report import density_warning
+            from engine.report import density_warning, related_path_warning
 
             warning = density_warning(pk.config)
+            advice = related_path_warning(pk.config)
         return RunStopped(reason=reason, status=str(status), step=pk.step_count if pk else 0, kind=self._run_kind,
-                          detail=detail, max_steps=max_steps, warning=warning,
+                          detail=detail, max_steps=max_steps, warning=warning, advice=advice,
                           failure=classify_failure(detail) if reason is StopReason.NUMERICAL_ERROR else None)
 
     def _chunk(self) -> None:

@@ -140,6 +140,25 @@ def test_not_converged_on_a_request_no_packing_holds_says_more_steps_will_not_he
     assert "Raise packing.max_steps" in d.text and "will not help" not in d.text
 
 
+def test_not_converged_with_a_small_related_path_says_more_steps_stretch_the_fibers(worker):
+    """With ``packing.related_path = 1`` the worker's RunStopped carries its `related_path_warning` as ``advice``:
+    the dialog still offers more steps (`auto` converges, stretched) and adds the warning as a note."""
+    from engine.presets import preset
+
+    cfg = preset("table1-beta1").with_values({"window.size": [30, 30, 30], "fibers.count": 5, "fibers.length": 10.0,
+                                              "fibers.radius": 2.0, "packing.related_path": 1,
+                                              "packing.max_steps": 3, "estimators.every": 0})
+    worker.submit(Command.GENERATE, cfg)
+    worker.submit(Command.RUN)
+    ev = _events(worker, lambda e: isinstance(e, RunStopped))[-1]
+    assert ev.reason is StopReason.NOT_CONVERGED and ev.warning == ""
+    assert ev.advice.startswith("packing.related_path = 1 lets balls 2 steps apart")
+    m = AppModel(has_system=True, running=True)
+    (d,) = dialogs(m.apply(ev))
+    assert "Raise packing.max_steps" in d.text and "will not help" not in d.text
+    assert "Note: packing.related_path = 1" in d.text and "stretch by at least 90 %" in d.text
+
+
 def test_a_numerical_error_is_told_by_its_kind_never_by_its_words():
     m = AppModel(has_system=True)
     # a diverging packing: the engine's reason, whatever its words

@@ -117,7 +117,16 @@ def related_path_warning(cfg: Config, q: dict | None = None) -> str:
 def packing_warning(cfg: Config, q: dict | None = None) -> str:
     """What ``fiberstudio pack``, the GUI's parameter panel and ``fiberstudio.pack`` warn of before packing (empty
     if nothing): a request no hardcore packing holds (:func:`density_warning`) and a ``related_path`` that only
-    stretched fibers can be accepted with (:func:`related_path_warning`), joined by ``"; "``."""
+    stretched fibers can be accepted with (:func:`related_path_warning`), joined by ``"; "``. The requested
+    figures (:func:`requested`) are taken once, for both."""
+    if q is None:
+        import numpy as np
+
+        try:
+            with np.errstate(all="ignore"):
+                q = requested(cfg)
+        except (ArithmeticError, ValueError):
+            return ""  # an extreme distribution whose expectation cannot be taken: neither can warn
     return "; ".join(w for w in (density_warning(cfg, q), related_path_warning(cfg, q)) if w)
 
 

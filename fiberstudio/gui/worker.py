@@ -494,10 +494,14 @@ class PackWorker:
             max_steps = None
         warning = advice = ""
         if reason is StopReason.NOT_CONVERGED and pk is not None:
-            from engine.report import density_warning, related_path_warning
+            from engine.report import density_warning, related_path_warning, requested
 
-            warning = density_warning(pk.config)
-            advice = related_path_warning(pk.config)
+            try:
+                q = requested(pk.config)  # once, for both
+            except (ArithmeticError, ValueError):
+                q = None
+            if q is not None:
+                warning, advice = density_warning(pk.config, q), related_path_warning(pk.config, q)
         return RunStopped(reason=reason, status=str(status), step=pk.step_count if pk else 0, kind=self._run_kind,
                           detail=detail, max_steps=max_steps, warning=warning, advice=advice,
                           failure=classify_failure(detail) if reason is StopReason.NUMERICAL_ERROR else None)

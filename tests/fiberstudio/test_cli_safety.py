@@ -258,7 +258,7 @@ checkpoint_every = 200
 """
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SIGINT to a process group")
+@pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups (os.killpg) to send Ctrl-C's SIGINT")
 def test_ctrl_c_during_a_sweep_is_one_line_and_resumable(tmp_path):
     sw = tmp_path / "long.toml"
     sw.write_text(LONG_SWEEP, encoding="utf-8")

@@ -16,6 +16,7 @@ the console script.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -346,10 +347,8 @@ def test_an_interrupt_lost_in_a_callback_stops_the_run_at_the_next_step(d, capsy
     def swallowing_step(self, runner, rec):
         real(self, runner, rec)
         if runner.packer.step_count == 5:
-            try:
-                signal.raise_signal(signal.SIGINT)  # the command's handler raises here ...
-            except KeyboardInterrupt:
-                pass  # ... and the callback drops it
+            with contextlib.suppress(KeyboardInterrupt):  # the callback drops what the command's handler raises
+                signal.raise_signal(signal.SIGINT)
 
     monkeypatch.setattr(packjob.StepProgress, "step", swallowing_step)
     assert _pack(d / "slow.toml", "-o", out) == 130
